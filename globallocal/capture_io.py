@@ -1,0 +1,315 @@
+"""Reading and writing capture sets on disk (format: docs/capture-format.md).
+
+A capture set is a folder::
+
+    manifest.json        format, rig profile, pattern list in order, units, seed
+    calibration.yaml     OpenCV FileStorage YAML (structured_light.calibration)
+    cam0/000.png ...     one image per pattern, 8- or 16-bit grey PNG
+    cam1/000.png ...
+    truth/               synthetic sets only: part.ply, seam.csv, workpiece.json
+
+Writes go to a temporary sibling folder that is renamed into place when complete,
+so an interrupted write never leaves a folder that looks like a capture set.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import os
+import shutil
+import tempfile
+from collections.abc import Callable
+from concurrent.futures import ThreadPoolExecutor
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from structured_light.calibration import read_calibration, write_calibration
+from structured_light.capture import CaptureSet, CaptureTruth
+from structured_light.patterns import Pattern
+
+log = logging.getLogger(__name__)
+
+FORMAT_NAME = "globallocal-capture"
+FORMAT_VERSION = 1
+CAMERAS = ("cam0", "cam1")
+GROOVE_COLUMNS = ("depth_mm", "angle_deg", "gap_mm", "top_width_mm", "root_face_mm", "misalignment_mm")
+
+
+def is_capture_set(path: Path) -> bool:
+    return (Path(path) / "manifest.json").is_file()
+
+
+def check_output_dir(out: Path, *, force: bool) -> Path:
+    """Validate an output folder for a new capture set or result.
+
+    Raises:
+        ValueError: ``out`` is a file, is a non-empty folder and ``force`` is
+            False, or its parent cannot be created or written.
+    """
+    out = Path(out)
+    if out.exists() and not out.is_dir():
+        raise ValueError(f"output path {out} exists and is not a directory")
+    if out.is_dir() and any(out.iterdir()) and not force:
+        what = "a capture set" if is_capture_set(out) else "a non-empty directory"
+        raise ValueError(f"output directory {out} is already {what}; pass --force to overwrite it")
+    parent = out.resolve().parent
+    try:
+        parent.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise ValueError(f"cannot create output directory {parent}: {exc.strerror}") from None
+    if not os.access(parent, os.W_OK):
+        raise ValueError(f"output directory {parent} is not writable")
+    return out
+
+
+def atomic_dir(out: Path) -> tempfile.TemporaryDirectory:
+    """A temporary folder next to ``out`` (same file system) for an atomic rename."""
+    out = Path(out)
+    return tempfile.TemporaryDirectory(prefix=f".{out.name}.partial-", dir=out.resolve().parent)
+
+
+def replace_dir(tmp: Path, out: Path) -> None:
+    """Move the complete folder ``tmp`` to ``out``, replacing what was there."""
+    out = Path(out)
+    old = None
+    if out.exists():
+        old = out.with_name(f".{out.name}.old-{os.getpid()}")
+        os.replace(out, old)
+    os.replace(tmp, out)
+    if old is not None:
+        shutil.rmtree(old, ignore_errors=True)
+
+
+def write_json_atomic(path: Path, data: object) -> None:
+    """Write JSON to ``path`` via a temporary file and rename."""
+    path = Path(path)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", dir=path.parent)
+    try:
+        with os.fdopen(fd, "w") as f:
+            json.dump(data, f, indent=2, default=_json_default)
+            f.write("\n")
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
+
+
+def _json_default(o: object) -> object:
+    if isinstance(o, np.ndarray):
+        return o.tolist()
+    if isinstance(o, np.generic):
+        return o.item()
+    if isinstance(o, Path):
+        return str(o)
+    raise TypeError(f"not JSON serialisable: {type(o)}")
+
+
+def _write_truth(folder: Path, truth: CaptureTruth) -> None:
+    import trimesh
+
+    folder.mkdir()
+    if truth.mesh_vertices is not None and truth.mesh_faces is not None:
+        trimesh.Trimesh(truth.mesh_vertices, truth.mesh_faces, process=False).export(folder / "part.ply")
+    cols = [truth.seam_base] + [np.asarray(truth.groove[c])[:, None] for c in GROOVE_COLUMNS if c in truth.groove]
+    names = ["x_mm", "y_mm", "z_mm"] + [c for c in GROOVE_COLUMNS if c in truth.groove]
+    np.savetxt(folder / "seam.csv", np.concatenate(cols, axis=1), delimiter=",", header=",".join(names),
+               comments="", fmt="%.9f")
+    meta = dict(truth.workpiece)
+    meta["plate_normal_base"] = truth.plate_normal_base
+    meta["joint_normal_base"] = truth.joint_normal_base
+    meta["corners_base_mm"] = truth.corners_base
+    (folder / "workpiece.json").write_text(json.dumps(meta, indent=2, default=_json_default) + "\n")
+
+
+def write_capture_set(
+    capture: CaptureSet,
+    out: str | os.PathLike,
+    *,
+    force: bool = False,
+    progress: Callable[[int], None] | None = None,
+) -> Path:
+    """Write a capture set folder atomically.
+
+    Args:
+        capture: The capture.
+        out: Target folder (must be empty or absent unless ``force``).
+        force: Replace an existing folder.
+        progress: Called with 1 after each image written.
+
+    Returns:
+        The folder path.
+    """
+    out = check_output_dir(Path(out), force=force)
+    with atomic_dir(out) as tmp_name:
+        tmp = Path(tmp_name) / "set"
+        tmp.mkdir()
+        entries = []
+        for i, p in enumerate(capture.patterns):
+            d = p.to_dict()
+            d["file"] = f"{i:03d}.png"
+            entries.append(d)
+        manifest = dict(capture.manifest)
+        manifest.update(
+            format=FORMAT_NAME,
+            format_version=FORMAT_VERSION,
+            units="mm",
+            bit_depth=int(capture.bit_depth),
+            image_size=list(capture.image_size),
+            cameras=list(CAMERAS),
+            calibration="calibration.yaml",
+            patterns=entries,
+            truth="truth" if capture.truth is not None else None,
+        )
+        write_calibration(capture.calibration, tmp / "calibration.yaml")
+        params = [cv2.IMWRITE_PNG_COMPRESSION, 1]
+
+        def _write(args: tuple[Path, np.ndarray]) -> None:
+            path, img = args
+            if not cv2.imwrite(str(path), img, params):
+                raise OSError(f"cannot write image {path}")
+
+        jobs = []
+        for cam, stack in zip(CAMERAS, capture.images, strict=True):
+            (tmp / cam).mkdir()
+            jobs += [(tmp / cam / e["file"], stack[i]) for i, e in enumerate(entries)]
+        with ThreadPoolExecutor(max_workers=4) as ex:
+            for _ in ex.map(_write, jobs):
+                if progress is not None:
+                    progress(1)
+        if capture.truth is not None:
+            _write_truth(tmp / "truth", capture.truth)
+        # manifest last: a folder without it is never taken for a capture set
+        write_json_atomic(tmp / "manifest.json", manifest)
+        replace_dir(tmp, out)
+    return out
+
+
+def read_manifest(folder: Path) -> dict:
+    path = Path(folder) / "manifest.json"
+    if not Path(folder).is_dir():
+        raise ValueError(f"capture set folder not found: {folder}")
+    if not path.is_file():
+        raise ValueError(f"{folder} is not a capture set: manifest.json is missing")
+    try:
+        manifest = json.loads(path.read_text())
+    except json.JSONDecodeError as exc:
+        raise ValueError(f"{path}: invalid JSON ({exc.msg} at line {exc.lineno})") from None
+    if manifest.get("format") != FORMAT_NAME:
+        raise ValueError(f"{path}: 'format' must be {FORMAT_NAME!r}, got {manifest.get('format')!r}")
+    if int(manifest.get("format_version", 0)) > FORMAT_VERSION:
+        raise ValueError(f"{path}: format_version {manifest.get('format_version')} is newer than supported ({FORMAT_VERSION})")
+    if not isinstance(manifest.get("patterns"), list) or not manifest["patterns"]:
+        raise ValueError(f"{path}: 'patterns' must be a non-empty list")
+    return manifest
+
+
+def _read_truth(folder: Path) -> CaptureTruth | None:
+    if not folder.is_dir():
+        return None
+    data = np.loadtxt(folder / "seam.csv", delimiter=",", skiprows=1, ndmin=2)
+    header = (folder / "seam.csv").read_text().splitlines()[0].split(",")
+    groove = {name: data[:, i] for i, name in enumerate(header) if name in GROOVE_COLUMNS}
+    meta = json.loads((folder / "workpiece.json").read_text())
+    verts = faces = None
+    if (folder / "part.ply").is_file():
+        import trimesh
+
+        m = trimesh.load(folder / "part.ply", process=False)
+        verts, faces = np.asarray(m.vertices, np.float64), np.asarray(m.faces, np.int64)
+    return CaptureTruth(
+        seam_base=data[:, :3],
+        corners_base=np.asarray(meta.get("corners_base_mm", []), dtype=np.float64).reshape(-1, 3),
+        plate_normal_base=np.asarray(meta["plate_normal_base"], dtype=np.float64),
+        joint_normal_base=np.asarray(meta["joint_normal_base"], dtype=np.float64),
+        groove=groove,
+        workpiece=meta,
+        mesh_vertices=verts,
+        mesh_faces=faces,
+    )
+
+
+def read_capture_set(
+    folder: str | os.PathLike,
+    *,
+    progress: Callable[[int], None] | None = None,
+    with_truth: bool = True,
+) -> CaptureSet:
+    """Load a capture set and check it against its manifest.
+
+    Raises:
+        ValueError: missing or unreadable images, images of different sizes or
+            bit depths, a manifest that does not match the files, or a bad
+            calibration - each with a message naming the file.
+    """
+    folder = Path(folder)
+    manifest = read_manifest(folder)
+    patterns = []
+    files = []
+    for i, entry in enumerate(manifest["patterns"]):
+        if not isinstance(entry, dict) or "file" not in entry:
+            raise ValueError(f"{folder}/manifest.json: pattern {i} must be an object with a 'file' key")
+        e = dict(entry)
+        files.append(e.pop("file"))
+        try:
+            patterns.append(Pattern.from_dict(e))
+        except (TypeError, ValueError) as exc:
+            raise ValueError(f"{folder}/manifest.json: pattern {i}: {exc}") from None
+    calib = read_calibration(folder / manifest.get("calibration", "calibration.yaml"))
+    cams = manifest.get("cameras", list(CAMERAS))
+    if list(cams) != list(CAMERAS):
+        raise ValueError(f"{folder}/manifest.json: 'cameras' must be {list(CAMERAS)}, got {cams}")
+    for cam in CAMERAS:
+        missing = [f for f in files if not (folder / cam / f).is_file()]
+        if missing:
+            raise ValueError(
+                f"{folder}/{cam}: {len(missing)} image(s) listed in the manifest are missing, e.g. {missing[0]}"
+            )
+        extra = sorted(p.name for p in (folder / cam).glob("*.png") if p.name not in set(files))
+        if extra:
+            raise ValueError(f"{folder}/{cam}: {len(extra)} image(s) are not in the manifest, e.g. {extra[0]}")
+
+    def _read(path: Path) -> np.ndarray:
+        img = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+        if img is None:
+            raise ValueError(f"cannot read image {path}")
+        if img.ndim == 3:
+            img = cv2.cvtColor(img, cv2.COLOR_BGR2GRAY)
+        if progress is not None:
+            progress(1)
+        return img
+
+    stacks = []
+    with ThreadPoolExecutor(max_workers=4) as ex:
+        for cam in CAMERAS:
+            imgs = list(ex.map(_read, [folder / cam / f for f in files]))
+            shapes = {im.shape for im in imgs}
+            dtypes = {im.dtype for im in imgs}
+            if len(shapes) != 1:
+                raise ValueError(f"{folder}/{cam}: images have different sizes: {sorted(shapes)}")
+            if len(dtypes) != 1:
+                raise ValueError(f"{folder}/{cam}: images mix bit depths: {sorted(map(str, dtypes))}")
+            stacks.append(np.stack(imgs))
+    if stacks[0].shape != stacks[1].shape:
+        raise ValueError(f"{folder}: cam0 images are {stacks[0].shape[1:]} but cam1 images are {stacks[1].shape[1:]}")
+    h, w = stacks[0].shape[1:]
+    if (w, h) != (calib.cam0.width, calib.cam0.height):
+        raise ValueError(
+            f"{folder}: images are {w}x{h} but calibration.yaml says {calib.cam0.width}x{calib.cam0.height}"
+        )
+    bit_depth = 16 if stacks[0].dtype == np.uint16 else 8
+    declared = int(manifest.get("bit_depth", bit_depth))
+    if declared != bit_depth:
+        raise ValueError(f"{folder}/manifest.json: bit_depth {declared} but the images are {bit_depth}-bit")
+    truth = _read_truth(folder / "truth") if with_truth and manifest.get("truth") else None
+    return CaptureSet(
+        images=(stacks[0], stacks[1]),
+        patterns=tuple(patterns),
+        calibration=calib,
+        bit_depth=bit_depth,
+        manifest=manifest,
+        truth=truth,
+    )

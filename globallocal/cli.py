@@ -1,0 +1,146 @@
+"""Command-line interface (typer). Only this module turns exceptions into exit codes."""
+
+from __future__ import annotations
+
+import logging
+import sys
+from pathlib import Path
+from typing import Annotated
+
+import typer
+
+from globallocal.config import PipelineConfig, SimulateConfig
+from globallocal.progress import console, task
+
+app = typer.Typer(
+    name="globallocal",
+    help=(
+        "Offline weld-path teaching with the Global-Local method.\n\n"
+        "Example: globallocal simulate --workpiece zigzag --profile test --seed 1 --out /tmp/z"
+    ),
+    no_args_is_help=True,
+    add_completion=False,
+    pretty_exceptions_enable=False,
+)
+
+log = logging.getLogger("globallocal")
+
+
+class UserError(Exception):
+    """An error caused by the user's input; printed as one line."""
+
+
+def _fail(msg: str, code: int = 2) -> None:
+    console.print(f"[bold red]error:[/] {msg}", highlight=False)
+    raise typer.Exit(code)
+
+
+def _run_guarded(fn, *args, **kwargs):  # noqa: ANN001, ANN202
+    """Call ``fn`` and turn expected errors into one line and a non-zero exit."""
+    try:
+        return fn(*args, **kwargs)
+    except (ValueError, UserError, FileNotFoundError, PermissionError, NotADirectoryError) as exc:
+        _fail(str(exc))
+    except KeyboardInterrupt:
+        _fail("interrupted", 130)
+
+
+@app.callback()
+def _main(
+    verbose: Annotated[bool, typer.Option("--verbose", "-v", help="Log debug messages.")] = False,
+) -> None:
+    logging.basicConfig(
+        level=logging.DEBUG if verbose else logging.WARNING,
+        format="%(levelname)s %(name)s: %(message)s",
+        stream=sys.stderr,
+    )
+
+
+def _load_config(path: Path | None) -> PipelineConfig:
+    return PipelineConfig.load(path) if path is not None else PipelineConfig()
+
+
+@app.command(
+    help=(
+        "Render a capture set of a workpiece with the virtual rig.\n\n"
+        "Example: globallocal simulate --workpiece zigzag --profile test --seed 1 --out /tmp/z"
+    )
+)
+def simulate(
+    out: Annotated[Path, typer.Option("--out", "-o", help="Folder to write the capture set to.")],
+    workpiece: Annotated[str, typer.Option(help="straight | curved | zigzag | fillet")] = "zigzag",
+    seed: Annotated[int, typer.Option(help="Seed of the placement, texture and noise.")] = 0,
+    profile: Annotated[str, typer.Option(help="Rig profile: test | reference")] = "test",
+    noise: Annotated[str, typer.Option(help="Noise profile: clean | shop | harsh")] = "shop",
+    phase_steps: Annotated[int, typer.Option(help="Phase-shift steps per axis (0 = none).")] = 0,
+    no_inverse: Annotated[bool, typer.Option("--no-inverse", help="Gray patterns without inverses.")] = False,
+    bit_depth: Annotated[int, typer.Option(help="8 or 16-bit images.")] = 8,
+    force: Annotated[bool, typer.Option("--force", help="Overwrite an existing capture set.")] = False,
+) -> None:
+    from globallocal.capture_io import check_output_dir, write_capture_set
+    from globallocal.simulate import simulate_capture
+    from structured_light.patterns import make_sequence, n_bits  # noqa: F401
+    from structured_light.render import get_noise_profile
+    from structured_light.rig import get_profile
+    from structured_light.workpieces import WORKPIECE_KINDS
+
+    def _do() -> None:
+        if workpiece not in WORKPIECE_KINDS:
+            raise UserError(f"unknown workpiece {workpiece!r}; choose one of {', '.join(WORKPIECE_KINDS)}")
+        prof = get_profile(profile)
+        get_noise_profile(noise)
+        check_output_dir(out, force=force)
+        cfg = SimulateConfig(
+            workpiece=workpiece, profile=profile, noise=noise, seed=seed,
+            inverse=not no_inverse, phase_steps=phase_steps, bit_depth=bit_depth,
+        )
+        n_pat = len(make_sequence(prof.proj_size, inverse=not no_inverse, phase_steps=phase_steps))
+        with task("render", 2 * n_pat) as adv:
+            capture, wp = simulate_capture(cfg, progress=adv)
+        with task("write", 2 * n_pat) as adv:
+            write_capture_set(capture, out, force=force, progress=adv)
+        console.print(
+            f"wrote {out}: {workpiece}, {prof.name} profile, {noise} noise, {n_pat} patterns x 2 cameras, "
+            f"seam {wp.seam_length_mm():.1f} mm"
+        )
+
+    _run_guarded(_do)
+
+
+@app.command(
+    help=(
+        "Simulate the default workpiece, run the pipeline on it and open the browser view.\n\n"
+        "Example: globallocal demo --out results/demo --no-view"
+    )
+)
+def demo(
+    out: Annotated[Path, typer.Option("--out", "-o", help="Folder for the capture set and results.")] = Path(
+        "results/demo"
+    ),
+    workpiece: Annotated[str, typer.Option(help="straight | curved | zigzag | fillet")] = "zigzag",
+    profile: Annotated[str, typer.Option(help="Rig profile: test | reference")] = "test",
+    seed: Annotated[int, typer.Option(help="Seed.")] = 1,
+    no_view: Annotated[bool, typer.Option("--no-view", help="Do not start the browser view.")] = False,
+) -> None:
+    from globallocal.capture_io import write_capture_set
+    from globallocal.simulate import simulate_capture
+
+    def _do() -> None:
+        cfg = SimulateConfig(workpiece=workpiece, profile=profile, seed=seed)
+        capture_dir = out / "capture"
+        with task("render", None) as adv:
+            capture, wp = simulate_capture(cfg, progress=adv)
+        write_capture_set(capture, capture_dir, force=True)
+        console.print(f"simulated {workpiece} ({profile} profile) -> {capture_dir}")
+        console.print("the decode, seam, pose and viewer stages are not built yet: the demo stops after simulating")
+        del no_view
+
+    _run_guarded(_do)
+
+
+def main() -> None:
+    app()
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,141 @@
+"""The one configuration of the pipeline: one section per stage (pydantic).
+
+Saved as ``config.json`` next to every result, loadable with ``--config``.
+Lengths in mm, angles in degrees, times in seconds.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+from pydantic import BaseModel, ConfigDict, Field
+
+
+class _Section(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+
+class SimulateConfig(_Section):
+    """Virtual rig capture (``globallocal simulate``)."""
+
+    workpiece: str = "zigzag"
+    profile: str = "test"
+    noise: str = "shop"
+    seed: int = 0
+    inverse: bool = True
+    phase_steps: int = Field(0, description="phase-shift steps per axis (0 = Gray code only)")
+    phase_period_px: float = 16.0
+    bit_depth: int = 8
+
+
+class DecodeConfig(_Section):
+    """Gray-code decoding and triangulation."""
+
+    method: str = Field("both", description="projector | stereo | both")
+    robust: bool = False
+    min_contrast_8bit: float = Field(20.0, description="white - black below this (8-bit DN) is shadow")
+    min_bit_contrast_8bit: float = Field(4.0, description="|pattern - inverse| below this is an uncertain bit")
+    subpixel: bool = True
+    max_ray_gap_mm: float = Field(0.5, description="reject points whose rays miss by more than this")
+
+
+class PreprocessConfig(_Section):
+    """Cloud pre-processing (crop, down-sampling, outliers, normals)."""
+
+    crop_min_mm: tuple[float, float, float] = (-150.0, -150.0, -20.0)
+    crop_max_mm: tuple[float, float, float] = (150.0, 150.0, 150.0)
+    voxel_mm: float = 0.0
+    outlier_neighbors: int = 16
+    outlier_std: float = 2.5
+
+
+class SegmentConfig(_Section):
+    """RANSAC plate plane and groove segmentation."""
+
+    seed: int = 0
+    plane_inlier_mm: float = 0.3
+    groove_min_depth_mm: float = 0.8
+
+
+class SeamConfig(_Section):
+    """Seam points by the depth rule d >= ratio * h_max."""
+
+    depth_ratio: float = 0.92
+    hmax_percentile: float = 99.0
+    window_mm: float = 10.0
+
+
+class PathConfig(_Section):
+    """Smoothing-spline path fitting."""
+
+    step_mm: float = 1.0
+    smoothing: float | None = Field(None, description="None = the paper's m = 1/(1 + h^3/6)")
+    corner_angle_deg: float = 20.0
+    min_length_mm: float = 20.0
+
+
+class RefineConfig(_Section):
+    """Local fine positioning with the line laser."""
+
+    enabled: bool = True
+    step_mm: float = 2.0
+    standoff_mm: float = 150.0
+    welding_noise: bool = False
+
+
+class PoseConfig(_Section):
+    """Torch poses along the seam."""
+
+    work_angle_deg: float = 0.0
+    travel_angle_deg: float = 10.0
+    standoff_mm: float = 15.0
+    approach_mm: float = 50.0
+    corner_blend_mm: float = 3.0
+    weave_amplitude_mm: float = 0.0
+    weave_frequency_hz: float = 0.0
+
+
+class ExportConfig(_Section):
+    """Robot job export."""
+
+    formats: tuple[str, ...] = ()
+    speed_mm_s: float = 8.0
+    max_speed_mm_s: float = 250.0
+    program_name: str = "SEAM"
+
+
+class PipelineConfig(_Section):
+    """All sections."""
+
+    simulate: SimulateConfig = SimulateConfig()
+    decode: DecodeConfig = DecodeConfig()
+    preprocess: PreprocessConfig = PreprocessConfig()
+    segment: SegmentConfig = SegmentConfig()
+    seam: SeamConfig = SeamConfig()
+    path: PathConfig = PathConfig()
+    refine: RefineConfig = RefineConfig()
+    pose: PoseConfig = PoseConfig()
+    export: ExportConfig = ExportConfig()
+
+    def to_json(self) -> str:
+        return self.model_dump_json(indent=2)
+
+    @staticmethod
+    def load(path: str | Path) -> PipelineConfig:
+        """Load a config file (JSON); ``ValueError`` on unknown keys or bad values."""
+        p = Path(path)
+        try:
+            data = json.loads(p.read_text())
+        except (OSError, json.JSONDecodeError) as exc:
+            raise ValueError(f"cannot read config {p}: {exc}") from None
+        try:
+            return PipelineConfig.model_validate(data)
+        except Exception as exc:  # pydantic.ValidationError
+            first = str(exc).splitlines()
+            raise ValueError(f"invalid config {p}: {' '.join(first[:3])}") from None
+
+    def updated(self, section: str, **changes: object) -> PipelineConfig:
+        """Copy with fields of one section changed."""
+        sec = getattr(self, section).model_copy(update=changes)
+        return self.model_copy(update={section: sec})

@@ -1,0 +1,451 @@
+"""Parametric welding workpieces with exact ground truth (trimesh, millimetres).
+
+Every workpiece is built in its own *part frame* and then placed in the rig's
+working volume by a seeded random rigid transform ``T_base_part``.
+
+Part frame of the butt joints (``straight``, ``curved``, ``zigzag``): the two
+plates lie on z = 0 (bottom) to z = thickness (top); the seam runs from
+x = -length/2 to x = +length/2 along a planar curve ``y = c(x)``; +y is the
+*left* plate. The V-groove is cut symmetric about the seam curve: a root gap
+``g`` (through the plate), vertical root faces of height ``f`` (from the bottom),
+then walls opening at the included angle up to the top. The right plate may be
+raised by a misalignment (high-low) ``h``.
+
+**Seam line definition (V-groove):** the root centre at root level: the point on
+the seam curve at height ``f`` (top of the root faces, centre of the gap). With
+``g = 0`` it is the bottom edge of the V.
+
+Fillet (T-joint, as in seed 003): a flange plate on z in [0, T_f], a vertical web
+on the flange centred at y = 0 with thickness ``T_w``. **Seam line definition
+(fillet):** the inside corner line between the web's +y face and the flange's
+top, at y = T_w/2, z = T_f. The T-joint is placed in the flat (PA) position: it
+is rotated 45 degrees about the seam so that the bisector of flange and web
+normals points up, as a welding fixture would hold it.
+
+A backing table (a large box whose top touches the lowest point of the part)
+lies under every part so a root gap shows table points.
+
+Cross-section parameters along the seam (depth, included angle, root gap, top
+width, root face, misalignment) are stored per seam point for the fine stage and
+multi-pass planning.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import manifold3d as mf
+import numpy as np
+import trimesh
+from scipy.spatial.transform import Rotation
+
+WORKPIECE_KINDS = ("straight", "curved", "zigzag", "fillet")
+
+#: Spacing of the dense ground-truth seam polyline, mm.
+SEAM_STEP_MM = 0.25
+
+
+@dataclass(frozen=True)
+class WorkpieceParams:
+    """Parameters of a workpiece (lengths in mm, angles in degrees).
+
+    Attributes:
+        kind: One of ``straight``, ``curved``, ``zigzag``, ``fillet``.
+        length_mm: Plate length along the seam direction (part x).
+        width_mm: Plate width across the seam (both plates together).
+        thickness_mm: Plate thickness (6-20 mm); for fillets the flange thickness.
+        groove_angle_deg: Included angle of the V-groove.
+        root_face_mm: Height of the root faces.
+        root_gap_mm: Root gap (0-2 mm).
+        misalignment_mm: High-low: the right plate (part -y side) is raised by this.
+        curve: ``arc`` or ``s`` for curved seams.
+        curve_radius_mm: Arc radius for ``curve == 'arc'``.
+        s_amplitude_mm: Lateral amplitude for ``curve == 's'``.
+        zigzag_corners: Number of zig-zag corners (>= 3).
+        zigzag_turn_deg: Turning angle at each zig-zag corner (30-60).
+        tack_welds: Number of tack welds placed evenly in the groove.
+        web_height_mm: Fillet web height.
+        web_thickness_mm: Fillet web thickness.
+        max_tilt_deg: Random placement tilt bound.
+        max_yaw_deg: Random placement yaw bound about base Z.
+        max_shift_mm: Random placement shift bound in base X and Y.
+    """
+
+    kind: str = "straight"
+    length_mm: float = 140.0
+    width_mm: float = 100.0
+    thickness_mm: float = 12.0
+    groove_angle_deg: float = 60.0
+    root_face_mm: float = 1.5
+    root_gap_mm: float = 1.0
+    misalignment_mm: float = 0.0
+    curve: str = "arc"
+    curve_radius_mm: float = 200.0
+    s_amplitude_mm: float = 10.0
+    zigzag_corners: int = 3
+    zigzag_turn_deg: float = 40.0
+    tack_welds: int = 0
+    web_height_mm: float = 40.0
+    web_thickness_mm: float = 10.0
+    max_tilt_deg: float = 10.0
+    max_yaw_deg: float = 15.0
+    max_shift_mm: float = 5.0
+
+
+def default_params(kind: str, **overrides: object) -> WorkpieceParams:
+    """Default parameters for a workpiece kind, with overrides."""
+    if kind not in WORKPIECE_KINDS:
+        raise ValueError(f"unknown workpiece {kind!r}; choose one of {', '.join(WORKPIECE_KINDS)}")
+    base: dict[str, object] = {"kind": kind}
+    if kind in ("curved", "zigzag"):
+        base["root_gap_mm"] = 0.0
+    if kind == "fillet":
+        base.update(thickness_mm=10.0, width_mm=80.0, root_gap_mm=0.0, root_face_mm=0.0, groove_angle_deg=90.0)
+    base.update(overrides)
+    return WorkpieceParams(**base)  # type: ignore[arg-type]
+
+
+def check_params(p: WorkpieceParams) -> WorkpieceParams:
+    """Raise ``ValueError`` for parameters that cannot make a valid part."""
+    if p.kind not in WORKPIECE_KINDS:
+        raise ValueError(f"unknown workpiece {p.kind!r}; choose one of {', '.join(WORKPIECE_KINDS)}")
+    if not 6.0 <= p.thickness_mm <= 20.0:
+        raise ValueError(f"thickness_mm must be within 6-20 mm, got {p.thickness_mm}")
+    if not 0.0 <= p.root_gap_mm <= 2.0:
+        raise ValueError(f"root_gap_mm must be within 0-2 mm, got {p.root_gap_mm}")
+    if p.kind != "fillet":
+        if not 20.0 <= p.groove_angle_deg <= 120.0:
+            raise ValueError(f"groove_angle_deg must be within 20-120, got {p.groove_angle_deg}")
+        if not 0.0 <= p.root_face_mm < p.thickness_mm - 1.0:
+            raise ValueError(f"root_face_mm must be within 0 and thickness - 1 mm, got {p.root_face_mm}")
+    if p.kind == "zigzag":
+        if p.zigzag_corners < 3:
+            raise ValueError(f"zigzag needs at least 3 corners, got {p.zigzag_corners}")
+        if not 30.0 <= p.zigzag_turn_deg <= 60.0:
+            raise ValueError(f"zigzag_turn_deg must be within 30-60 degrees, got {p.zigzag_turn_deg}")
+    if p.kind == "curved" and p.curve not in ("arc", "s"):
+        raise ValueError(f"curve must be 'arc' or 's', got {p.curve!r}")
+    if p.length_mm <= 20 or p.width_mm <= 20:
+        raise ValueError(f"plate must be larger than 20 x 20 mm, got {p.length_mm} x {p.width_mm}")
+    return p
+
+
+@dataclass(frozen=True)
+class Workpiece:
+    """A placed workpiece with its ground truth, in the base frame (mm).
+
+    Attributes:
+        params: The parameters it was built from.
+        seed: Placement seed.
+        part_mesh: Watertight part mesh, base frame.
+        table_mesh: Backing table box, base frame.
+        seam_base: (N, 3) dense ground-truth seam polyline from start to end, mm.
+        seam_tangent_base: (N, 3) unit tangents of the seam polyline.
+        corners_base: (K, 3) zig-zag corner points (empty for other kinds).
+        plate_normal_base: (3,) main plate normal (butt: top-face normal; fillet:
+            flange normal), unit.
+        joint_normal_base: (3,) direction out of the joint: plate normal for butt
+            joints, bisector of flange and web normals for fillets.
+        groove: dict of (N,) arrays per seam point: ``depth_mm`` (top of the lower
+            plate to root level), ``angle_deg``, ``gap_mm``, ``top_width_mm``,
+            ``root_face_mm``, ``misalignment_mm``.
+        T_base_part: (4, 4) placement of the part frame in the base frame.
+    """
+
+    params: WorkpieceParams
+    seed: int
+    part_mesh: trimesh.Trimesh
+    table_mesh: trimesh.Trimesh
+    seam_base: np.ndarray
+    seam_tangent_base: np.ndarray
+    corners_base: np.ndarray
+    plate_normal_base: np.ndarray
+    joint_normal_base: np.ndarray
+    groove: dict = field(default_factory=dict)
+    T_base_part: np.ndarray = field(default_factory=lambda: np.eye(4))
+
+    @property
+    def kind(self) -> str:
+        return self.params.kind
+
+    def scene_mesh(self) -> tuple[trimesh.Trimesh, np.ndarray]:
+        """Part and table as one mesh plus (F,) face labels (1 = part, 0 = table)."""
+        mesh = trimesh.util.concatenate([self.part_mesh, self.table_mesh])
+        labels = np.concatenate(
+            [np.ones(len(self.part_mesh.faces), np.int8), np.zeros(len(self.table_mesh.faces), np.int8)]
+        )
+        return mesh, labels
+
+    def seam_length_mm(self) -> float:
+        return float(np.linalg.norm(np.diff(self.seam_base, axis=0), axis=1).sum())
+
+
+# --------------------------------------------------------------------- helpers
+def _to_trimesh(m: mf.Manifold) -> trimesh.Trimesh:
+    mesh = m.to_mesh64() if hasattr(m, "to_mesh64") else m.to_mesh()
+    v = np.asarray(mesh.vert_properties, dtype=np.float64)[:, :3]
+    f = np.asarray(mesh.tri_verts, dtype=np.int64)
+    return trimesh.Trimesh(vertices=v, faces=f, process=True)
+
+
+def _box(lo: tuple[float, float, float], hi: tuple[float, float, float]) -> mf.Manifold:
+    lo_a, hi_a = np.asarray(lo, float), np.asarray(hi, float)
+    return mf.Manifold.cube((hi_a - lo_a).tolist(), False).translate(lo_a.tolist())
+
+
+def _resample_polyline(pts: np.ndarray, step: float) -> np.ndarray:
+    seg = np.linalg.norm(np.diff(pts, axis=0), axis=1)
+    s = np.concatenate([[0.0], np.cumsum(seg)])
+    n = max(2, int(math.ceil(s[-1] / step)) + 1)
+    si = np.linspace(0.0, s[-1], n)
+    # keep the original vertices (corners) exactly
+    si = np.unique(np.concatenate([si, s]))
+    return np.stack([np.interp(si, s, pts[:, k]) for k in range(pts.shape[1])], axis=1)
+
+
+def seam_curve_xy(p: WorkpieceParams) -> tuple[np.ndarray, np.ndarray]:
+    """Seam curve in the part's xy plane from x = -L/2 to +L/2.
+
+    Returns:
+        ``(polyline, corners)``: (N, 2) dense polyline (spacing <= SEAM_STEP_MM,
+        corners kept exactly) and (K, 2) corner points.
+    """
+    L = p.length_mm
+    if p.kind in ("straight", "fillet"):
+        pts = np.array([[-L / 2, 0.0], [L / 2, 0.0]])
+        return _resample_polyline(pts, SEAM_STEP_MM), np.zeros((0, 2))
+    if p.kind == "curved":
+        x = np.linspace(-L / 2, L / 2, int(L / SEAM_STEP_MM) + 1)
+        if p.curve == "arc":
+            R = p.curve_radius_mm
+            if R <= L / 2:
+                raise ValueError(f"curve_radius_mm must exceed half the length ({L / 2}), got {R}")
+            y = R - np.sqrt(R**2 - x**2)
+            y -= 0.5 * (y.max() + y.min())
+        else:
+            y = p.s_amplitude_mm * np.sin(2 * np.pi * x / L)
+        return np.stack([x, y], axis=1), np.zeros((0, 2))
+    # zig-zag: corners evenly along x, alternating lateral offsets
+    n_seg = p.zigzag_corners + 1
+    half = math.radians(p.zigzag_turn_deg) / 2.0
+    dx = L / n_seg
+    a = dx * math.tan(half) / 2.0
+    xs = -L / 2 + dx * np.arange(n_seg + 1)
+    ys = np.where(np.arange(n_seg + 1) % 2 == 0, -a, a)
+    pts = np.stack([xs, ys], axis=1)
+    return _resample_polyline(pts, SEAM_STEP_MM), pts[1:-1].copy()
+
+
+def _miter_frames(xy: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Per-vertex lateral (left) miter vectors, scaled so offsets are exact on both segments."""
+    d = np.diff(xy, axis=0)
+    d /= np.linalg.norm(d, axis=1, keepdims=True)
+    nseg = np.stack([-d[:, 1], d[:, 0]], axis=1)
+    n = np.empty((len(xy), 2))
+    n[0], n[-1] = nseg[0], nseg[-1]
+    bis = nseg[:-1] + nseg[1:]
+    bis /= np.linalg.norm(bis, axis=1, keepdims=True)
+    cos_half = np.sum(bis * nseg[1:], axis=1)
+    n[1:-1] = bis / cos_half[:, None]
+    t = np.empty_like(n)
+    t[0], t[-1] = d[0], d[-1]
+    tb = d[:-1] + d[1:]
+    t[1:-1] = tb / np.linalg.norm(tb, axis=1, keepdims=True)
+    return n, t
+
+
+def _sweep(xy: np.ndarray, profile: np.ndarray) -> mf.Manifold:
+    """Mitered sweep of a convex (lateral, z) profile along a planar polyline."""
+    n, _ = _miter_frames(xy)
+    N, M = len(xy), len(profile)
+    verts = (
+        xy[:, None, :] + n[:, None, :] * profile[None, :, 0:1]
+    )  # (N, M, 2)
+    V = np.concatenate([verts, np.broadcast_to(profile[None, :, 1:2], (N, M, 1))], axis=2).reshape(-1, 3)
+    faces = []
+    i = np.arange(N - 1)[:, None]
+    j = np.arange(M)[None, :]
+    a = i * M + j
+    b = i * M + (j + 1) % M
+    c = (i + 1) * M + (j + 1) % M
+    d = (i + 1) * M + j
+    faces.append(np.stack([a, b, c], axis=-1).reshape(-1, 3))
+    faces.append(np.stack([a, c, d], axis=-1).reshape(-1, 3))
+    # convex caps (fan)
+    k = np.arange(1, M - 1)
+    faces.append(np.stack([np.zeros_like(k), k + 1, k], axis=1))
+    faces.append(np.stack([np.full_like(k, (N - 1) * M), (N - 1) * M + k, (N - 1) * M + k + 1], axis=1))
+    F = np.concatenate(faces).astype(np.int64)
+    tm = trimesh.Trimesh(V, F, process=False)
+    if tm.volume < 0:
+        F = F[:, ::-1]
+    mesh = mf.Mesh(vert_properties=V.astype(np.float32), tri_verts=F.astype(np.uint32))
+    out = mf.Manifold(mesh)
+    if out.status() != mf.Error.NoError:
+        raise RuntimeError(f"groove sweep is not a valid manifold: {out.status()}")
+    return out
+
+
+def _extend(xy: np.ndarray, ext: float) -> np.ndarray:
+    d0 = xy[1] - xy[0]
+    d1 = xy[-1] - xy[-2]
+    d0 /= np.linalg.norm(d0)
+    d1 /= np.linalg.norm(d1)
+    return np.concatenate([[xy[0] - ext * d0], xy, [xy[-1] + ext * d1]])
+
+
+def _butt_part(p: WorkpieceParams) -> tuple[mf.Manifold, np.ndarray, np.ndarray, dict]:
+    L, W, T = p.length_mm, p.width_mm, p.thickness_mm
+    f, g, h = p.root_face_mm, p.root_gap_mm, p.misalignment_mm
+    half = math.radians(p.groove_angle_deg) / 2.0
+    xy, corners = seam_curve_xy(p)
+    ext = _extend(xy, 10.0)
+    top = T + h + 5.0
+    # groove profile (lateral, z), convex, counter-clockwise
+    wtop = g / 2.0 + (top - f) * math.tan(half)
+    if g > 0:
+        prof = np.array([[-g / 2, -1.0], [g / 2, -1.0], [g / 2, f], [wtop, top], [-wtop, top], [-g / 2, f]])
+    else:
+        prof = np.array([[0.0, f], [wtop, top], [-wtop, top]])
+    # keep lateral coordinates positive = left: with the miter normal pointing left (+y)
+    groove = _sweep(ext, prof)
+    plate = _box((-L / 2, -W / 2, 0.0), (L / 2, W / 2, T))
+    if h > 0:
+        # right plate region: polygon right of the seam, extruded through the plate
+        far = W
+        poly = np.concatenate([ext, [[ext[-1, 0], -far], [ext[0, 0], -far]]])
+        if _signed_area(poly) < 0:
+            poly = poly[::-1]
+        right_region = mf.CrossSection([poly]).extrude(T + h + 10.0).translate([0.0, 0.0, -5.0])
+        left = plate - right_region
+        right = _box((-L / 2, -W / 2, h), (L / 2, W / 2, T + h)) ^ right_region
+        plate = left + right
+    part = plate - groove
+    if p.tack_welds > 0:
+        s_all = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(xy, axis=0), axis=1))])
+        r = min(3.0, g / 2.0 + (T - f) * math.tan(half) * 0.6)
+        tacks = []
+        for s in np.linspace(0, s_all[-1], p.tack_welds + 2)[1:-1]:
+            cx, cy = np.interp(s, s_all, xy[:, 0]), np.interp(s, s_all, xy[:, 1])
+            tacks.append(
+                mf.Manifold.sphere(1.0, 24).scale([2.5 * r, r, r]).translate([float(cx), float(cy), f + 0.3 * r])
+            )
+        part = part + mf.Manifold.batch_boolean(tacks, mf.OpType.Add) if len(tacks) > 1 else part + tacks[0]
+        part = part ^ _box((-L / 2, -W / 2, 0.0), (L / 2, W / 2, T + h))
+    seam = np.concatenate([xy, np.full((len(xy), 1), f)], axis=1)
+    depth = T - f
+    n = len(seam)
+    groove_par = {
+        "depth_mm": np.full(n, depth),
+        "angle_deg": np.full(n, p.groove_angle_deg),
+        "gap_mm": np.full(n, g),
+        "top_width_mm": np.full(n, g + 2.0 * depth * math.tan(half)),
+        "root_face_mm": np.full(n, f),
+        "misalignment_mm": np.full(n, h),
+    }
+    corners3 = np.concatenate([corners, np.full((len(corners), 1), f)], axis=1)
+    return part, seam, corners3, groove_par
+
+
+def _signed_area(poly: np.ndarray) -> float:
+    x, y = poly[:, 0], poly[:, 1]
+    return 0.5 * float(np.sum(x * np.roll(y, -1) - np.roll(x, -1) * y))
+
+
+def _fillet_part(p: WorkpieceParams) -> tuple[mf.Manifold, np.ndarray, np.ndarray, dict]:
+    L, W, Tf = p.length_mm, p.width_mm, p.thickness_mm
+    Tw, H = p.web_thickness_mm, p.web_height_mm
+    flange = _box((-L / 2, -W / 2, 0.0), (L / 2, W / 2, Tf))
+    web = _box((-L / 2, -Tw / 2, Tf - 0.5), (L / 2, Tw / 2, Tf + H))
+    part = flange + web
+    xy, _ = seam_curve_xy(p)
+    seam = np.stack([xy[:, 0], np.full(len(xy), Tw / 2), np.full(len(xy), Tf)], axis=1)
+    n = len(seam)
+    groove_par = {
+        "depth_mm": np.zeros(n),
+        "angle_deg": np.full(n, 90.0),
+        "gap_mm": np.zeros(n),
+        "top_width_mm": np.zeros(n),
+        "root_face_mm": np.zeros(n),
+        "misalignment_mm": np.zeros(n),
+    }
+    return part, seam, np.zeros((0, 3)), groove_par
+
+
+def _placement(p: WorkpieceParams, rng: np.random.Generator) -> np.ndarray:
+    """Random rigid placement of the part frame: yaw, tilt up to max_tilt_deg, shift."""
+    yaw = rng.uniform(-p.max_yaw_deg, p.max_yaw_deg)
+    tilt = rng.uniform(0.0, p.max_tilt_deg)
+    tilt_axis_angle = rng.uniform(0.0, 2 * np.pi)
+    axis = np.array([math.cos(tilt_axis_angle), math.sin(tilt_axis_angle), 0.0])
+    R = Rotation.from_rotvec(axis * math.radians(tilt)) * Rotation.from_euler("z", yaw, degrees=True)
+    if p.kind == "fillet":
+        # flat (PA) position: bisector of flange (+z) and web (+y) normals points up
+        R = R * Rotation.from_euler("x", 45.0, degrees=True)
+    T = np.eye(4)
+    T[:3, :3] = R.as_matrix()
+    T[:2, 3] = rng.uniform(-p.max_shift_mm, p.max_shift_mm, 2)
+    return T
+
+
+def make_workpiece(params: WorkpieceParams | str, seed: int = 0) -> Workpiece:
+    """Build and place a workpiece.
+
+    Args:
+        params: Parameters, or a kind name for the defaults.
+        seed: Seed of the random placement.
+
+    Returns:
+        The :class:`Workpiece` in the base frame, the part's centre near the base
+        origin and its top around z = 10-20 mm, resting on the table at z = 0.
+    """
+    p = default_params(params) if isinstance(params, str) else params
+    check_params(p)
+    rng = np.random.default_rng(seed)
+    if p.kind == "fillet":
+        part_m, seam, corners, groove = _fillet_part(p)
+        # centre the joint region: seam at the origin laterally
+        centre = np.array([0.0, p.web_thickness_mm / 2, p.thickness_mm])
+    else:
+        part_m, seam, corners, groove = _butt_part(p)
+        centre = np.array([0.0, 0.0, 0.0])
+    part = _to_trimesh(part_m)
+    T = _placement(p, rng)
+    T_c = np.eye(4)
+    T_c[:3, 3] = -centre
+    T = T @ T_c
+    part.apply_transform(T)
+    zmin = part.vertices[:, 2].min()
+    lift = np.eye(4)
+    lift[2, 3] = -zmin
+    T = lift @ T
+    part.apply_transform(lift)
+
+    def tf(pts: np.ndarray) -> np.ndarray:
+        return pts @ T[:3, :3].T + T[:3, 3] if len(pts) else np.zeros((0, 3))
+
+    seam_b = tf(seam)
+    d = np.gradient(seam_b, axis=0)
+    tangent = d / np.linalg.norm(d, axis=1, keepdims=True)
+    plate_n = T[:3, :3] @ np.array([0.0, 0.0, 1.0])
+    if p.kind == "fillet":
+        joint_n = T[:3, :3] @ (np.array([0.0, 1.0, 1.0]) / math.sqrt(2.0))
+    else:
+        joint_n = plate_n.copy()
+    ext = max(p.length_mm, p.width_mm) * 1.5
+    table = trimesh.creation.box(extents=[ext * 2, ext * 2, 20.0])
+    table.apply_translation([0.0, 0.0, -10.0])
+    return Workpiece(
+        params=p,
+        seed=int(seed),
+        part_mesh=part,
+        table_mesh=table,
+        seam_base=seam_b,
+        seam_tangent_base=tangent,
+        corners_base=tf(corners),
+        plate_normal_base=plate_n,
+        joint_normal_base=joint_n,
+        groove=groove,
+        T_base_part=T,
+    )
