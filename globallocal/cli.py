@@ -132,8 +132,8 @@ def demo(
             capture, wp = simulate_capture(cfg, progress=adv)
         write_capture_set(capture, capture_dir, force=True)
         console.print(f"simulated {workpiece} ({profile} profile) -> {capture_dir}")
-        console.print("the decode, seam, pose and viewer stages are not built yet: the demo stops after simulating")
-        del no_view
+        view = "" if no_view else " (no viewer yet either)"
+        console.print(f"the decode, seam and pose stages are not built yet: the demo stops after simulating{view}")
 
     _run_guarded(_do)
 
