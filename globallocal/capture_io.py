@@ -122,6 +122,7 @@ def _write_truth(folder: Path, truth: CaptureTruth) -> None:
     meta["plate_normal_base"] = truth.plate_normal_base
     meta["joint_normal_base"] = truth.joint_normal_base
     meta["corners_base_mm"] = truth.corners_base
+    meta["table_top_z_mm"] = float(truth.table_top_z_mm)
     (folder / "workpiece.json").write_text(json.dumps(meta, indent=2, default=_json_default) + "\n")
 
 
@@ -229,6 +230,7 @@ def _read_truth(folder: Path) -> CaptureTruth | None:
         workpiece=meta,
         mesh_vertices=verts,
         mesh_faces=faces,
+        table_top_z_mm=float(meta.get("table_top_z_mm", 0.0)),
     )
 
 

@@ -30,6 +30,7 @@ def truth_from_workpiece(wp: Workpiece) -> CaptureTruth:
         workpiece={"kind": wp.kind, "seed": wp.seed, "params": asdict(wp.params), "T_base_part": wp.T_base_part},
         mesh_vertices=np.asarray(wp.part_mesh.vertices),
         mesh_faces=np.asarray(wp.part_mesh.faces),
+        table_top_z_mm=float(wp.table_mesh.vertices[:, 2].max()),
     )
 
 

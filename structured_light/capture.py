@@ -23,6 +23,8 @@ class CaptureTruth:
         workpiece: The workpiece description (kind, parameters, seed, T_base_part).
         mesh_vertices: (V, 3) part mesh vertices, base frame, or None.
         mesh_faces: (F, 3) part mesh faces, or None.
+        table_top_z_mm: Height of the backing table's top (a horizontal plane
+            under the part, large enough to fill the view), base frame, mm.
     """
 
     seam_base: np.ndarray
@@ -33,6 +35,7 @@ class CaptureTruth:
     workpiece: dict = field(default_factory=dict)
     mesh_vertices: np.ndarray | None = None
     mesh_faces: np.ndarray | None = None
+    table_top_z_mm: float = 0.0
 
 
 @dataclass(frozen=True)
