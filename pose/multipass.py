@@ -1,0 +1,517 @@
+"""Multi-layer multi-pass bead planning for V-grooves (seed 004, section III.B).
+
+Cross-section frame of a station (the *groove frame*): ``y`` lateral (left
+positive, ``y = n x a`` with ``a`` the travel direction and ``n`` the joint
+normal), ``z`` up along the joint normal, origin at the seam point (root centre
+at root level). The groove is then
+
+* the root gap: ``|y| <= g/2`` for ``-f <= z <= 0`` (root face height ``f``);
+* the V: ``|y| <= g/2 + z tan(alpha/2)`` for ``0 <= z <= d`` (depth ``d``).
+
+How the paper's rules are read here (the printed equations are loose):
+
+* eq. 4, bead area from wire feed and travel speed: ``S = V_f pi D_f^2 / (4 V_w)``;
+  used the other way round to get the travel speed of a planned bead,
+  ``V_w = V_f pi D_f^2 / (4 S)``.
+* eq. 5, the fitted area law ``S = 0.2396 I - 24.5285`` (mm^2, A), solved for the
+  current ``I = (S + 24.5285) / 0.2396``. Eq. 14 prints ``(24.5285 + S_r) / 0.2386``
+  and calls it ``V_w``: it is eq. 5 solved for the current with a typo in the
+  slope, so the slope of eq. 5 (0.2396) is used for both; the two differ by 0.4 %.
+  Both coefficients are parameters (:class:`BeadProcess`).
+* eq. 6, remaining height ``d_i = d (m_z - g_z) / m_z``: the height still to be
+  filled above the current fill surface; here simply ``d - z_fill``.
+* eq. 7, layer width ``L' = (d - d_i) / tan((pi - alpha) / 2)``: the half-width
+  gained at height ``d - d_i`` above the root, since ``1 / tan((pi - alpha)/2) =
+  tan(alpha / 2)``; the full layer width is ``g + 2 L'``.
+* eq. 8, bead count ``n = L' / M`` with the swing (weaving) coefficient ``M``,
+  read as the widest bead one pass lays down: ``n = ceil(width / M)``.
+* eq. 9, bead positions ``y_ij = y_i1 + j dy``, ``z_ij = z_0 + i dz``: the layer
+  trapezoid is split into ``n`` equal-width columns; bead ``j`` is aimed at the
+  centre of its column's bottom edge, raised by a quarter of the layer height.
+* eq. 10-13, last filling layer and cap: the cap has thickness ``d_k`` (inside
+  the groove) plus a reinforcement above the top surface, and covers the top
+  width plus an overlap on each side; the filling layers take ``d - d_k``.
+
+Layer heights come from the target bead area: a layer of ``n`` beads gets the
+height whose trapezoid area is ``n * S_target``. The plan partitions the
+groove exactly, so the bead cross-sections sum to the groove area.
+
+Along the seam the layer structure (layer count, beads per layer) is fixed by
+the nominal (median) groove, and every station scales it to its own measured
+groove: layer boundaries at the same fraction of the local depth, bead columns
+at the same fraction of the local width. Bead paths therefore follow the
+groove as it changes instead of offsetting the root path by constants.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from pointcloud.types import SeamPath
+
+BACKING, FILL, CAP = "backing", "fill", "cap"
+
+
+@dataclass(frozen=True)
+class BeadProcess:
+    """Welding process parameters of the planner.
+
+    Attributes:
+        wire_diameter_mm: ``D_f``.
+        wire_feed_mm_s: ``V_f``, wire feed speed, mm/s.
+        bead_area_mm2: Target cross-section of a filling bead, mm^2.
+        backing_area_mm2: Target cross-section of the backing (root) pass, mm^2.
+        swing_mm: ``M``, the widest bead one pass lays down (weaving), mm.
+        cap_thickness_mm: ``d_k``, cap layer thickness inside the groove, mm.
+        cap_reinforcement_mm: Cap height above the top surface, mm.
+        cap_overlap_mm: Cap overlap onto the plate on each side, mm.
+        area_slope: Slope of the area law ``S = slope * I + intercept`` (mm^2/A).
+        area_intercept: Intercept of the area law, mm^2.
+        edge_tilt_deg: Work-angle tilt of beads next to a groove wall (seed 004
+            Table 2: -20 / 0 / +20 degrees).
+        min_bead_area_mm2: Smallest bead the process can lay, mm^2.
+        max_speed_mm_s: Highest travel speed allowed, mm/s.
+    """
+
+    wire_diameter_mm: float = 1.2
+    wire_feed_mm_s: float = 120.0
+    bead_area_mm2: float = 28.0
+    backing_area_mm2: float = 22.0
+    swing_mm: float = 9.0
+    cap_thickness_mm: float = 2.0
+    cap_reinforcement_mm: float = 2.0
+    cap_overlap_mm: float = 1.5
+    area_slope: float = 0.2396
+    area_intercept: float = -24.5285
+    edge_tilt_deg: float = 20.0
+    min_bead_area_mm2: float = 4.0
+    max_speed_mm_s: float = 25.0
+
+
+@dataclass(frozen=True)
+class GrooveProfile:
+    """Measured groove geometry per station (mm, degrees).
+
+    Attributes:
+        depth_mm: (M,) depth ``d`` from the root level to the top surface.
+        angle_deg: (M,) included angle ``alpha``.
+        gap_mm: (M,) root gap ``g``.
+        root_face_mm: (M,) root face height ``f`` (the gap's height below root level).
+        fill_mm: (M,) height of the current fill surface above the root level
+            (0 for an empty groove; set by re-measurement after layers).
+    """
+
+    depth_mm: np.ndarray
+    angle_deg: np.ndarray
+    gap_mm: np.ndarray
+    root_face_mm: np.ndarray
+    fill_mm: np.ndarray | None = None
+
+    def __len__(self) -> int:
+        return int(np.asarray(self.depth_mm).shape[0])
+
+
+def check_groove(groove: GrooveProfile, process: BeadProcess) -> GrooveProfile:
+    """Convert to float arrays and reject grooves no bead can fill (names the station)."""
+    d = np.asarray(groove.depth_mm, dtype=np.float64).ravel()
+    n = d.size
+    if n == 0:
+        raise ValueError("groove profile is empty: the fine stage measured no groove geometry")
+
+    def arr(x: object, name: str) -> np.ndarray:
+        a = np.broadcast_to(np.asarray(x, dtype=np.float64), (n,)).copy() if x is not None else np.zeros(n)
+        bad = np.flatnonzero(~np.isfinite(a))
+        if bad.size:
+            raise ValueError(f"groove {name} is missing (NaN) at station {int(bad[0])}")
+        return a
+
+    d = arr(d, "depth_mm")
+    ang = arr(groove.angle_deg, "angle_deg")
+    g = arr(groove.gap_mm, "gap_mm")
+    f = arr(groove.root_face_mm, "root_face_mm")
+    fill = arr(groove.fill_mm, "fill_mm")
+    for name, a, lo, hi in (("angle_deg", ang, 10.0, 150.0), ("gap_mm", g, 0.0, 10.0), ("root_face_mm", f, 0.0, 10.0)):
+        bad = np.flatnonzero((a < lo) | (a > hi))
+        if bad.size:
+            raise ValueError(f"groove {name} = {a[bad[0]]:.3f} at station {int(bad[0])} is outside [{lo}, {hi}]")
+    remaining = _area_between(fill, d, g, ang) + np.where(fill <= 0, g * f, 0.0)
+    bad = np.flatnonzero((d - fill < 0.5) | (remaining < process.min_bead_area_mm2))
+    if bad.size:
+        i = int(bad[0])
+        raise ValueError(
+            f"groove too shallow or narrow for one bead at station {i}: depth {d[i]:.2f} mm, "
+            f"fill {fill[i]:.2f} mm, remaining area {remaining[i]:.2f} mm^2 "
+            f"(the smallest bead is {process.min_bead_area_mm2} mm^2)"
+        )
+    return GrooveProfile(depth_mm=d, angle_deg=ang, gap_mm=g, root_face_mm=f, fill_mm=fill)
+
+
+def _width(z: np.ndarray, g: np.ndarray, ang_deg: np.ndarray) -> np.ndarray:
+    return g + 2.0 * np.asarray(z) * np.tan(np.radians(ang_deg) / 2.0)
+
+
+def _area_between(z0: np.ndarray, z1: np.ndarray, g: np.ndarray, ang_deg: np.ndarray) -> np.ndarray:
+    """Cross-section area of the V between heights z0 and z1 (trapezoid), mm^2."""
+    return (np.asarray(z1) - z0) * 0.5 * (_width(z0, g, ang_deg) + _width(z1, g, ang_deg))
+
+
+def _height_for_area(z0: float, area: float, g: float, ang_deg: float) -> float:
+    """Height h with trapezoid area ``area`` above z0: solve t h^2 + w0 h - area = 0."""
+    t = math.tan(math.radians(ang_deg) / 2.0)
+    w0 = g + 2.0 * z0 * t
+    if t < 1e-12:
+        return area / w0
+    return (-w0 + math.sqrt(w0 * w0 + 4.0 * t * area)) / (2.0 * t)
+
+
+@dataclass(frozen=True)
+class Bead:
+    """One planned pass.
+
+    Attributes:
+        index: Order of welding (0 = first).
+        layer: Layer index (0 = backing).
+        column: Bead index within the layer, left (+y) to right.
+        kind: ``backing``, ``fill`` or ``cap``.
+        offset_y_mm: (M,) lateral aim offset per station, groove frame.
+        offset_z_mm: (M,) vertical aim offset per station, groove frame.
+        polygon_yz_mm: (M, 4, 2) bead cross-section quadrilateral per station
+            (bottom-left, bottom-right, top-right, top-left), groove frame.
+        area_mm2: (M,) bead cross-section area per station.
+        work_tilt_deg: Extra work-angle tilt toward the nearer wall.
+        current_a: Welding current from the area law (nominal station).
+        speed_mm_s: Travel speed from eq. 4 (nominal station).
+    """
+
+    index: int
+    layer: int
+    column: int
+    kind: str
+    offset_y_mm: np.ndarray
+    offset_z_mm: np.ndarray
+    polygon_yz_mm: np.ndarray
+    area_mm2: np.ndarray
+    work_tilt_deg: float
+    current_a: float
+    speed_mm_s: float
+
+
+@dataclass(frozen=True)
+class PassPlan:
+    """A multi-pass plan.
+
+    Attributes:
+        beads: Beads in welding order.
+        layer_tops_frac: (L,) top of each layer as a fraction of the local height
+            range being filled (0 = fill surface, 1 = top of the groove for the
+            last filling layer; the cap layer ends at 1 + reinforcement/depth).
+        groove_area_mm2: (M,) groove area still to fill per station.
+        process: The process parameters.
+        groove: The (checked) groove geometry the plan was made for.
+        first_layer: Index of the plan's first layer (> 0 after re-planning).
+        info: Layer counts, bead counts per layer, the nominal station.
+    """
+
+    beads: tuple[Bead, ...]
+    layer_tops_frac: np.ndarray
+    groove_area_mm2: np.ndarray
+    process: BeadProcess
+    groove: GrooveProfile
+    first_layer: int = 0
+    info: dict = field(default_factory=dict)
+
+    @property
+    def n_layers(self) -> int:
+        return len({b.layer for b in self.beads})
+
+    def beads_per_layer(self) -> list[int]:
+        """Bead count of each planned layer, bottom to top."""
+        counts: dict[int, int] = {}
+        for b in self.beads:
+            counts[b.layer] = counts.get(b.layer, 0) + 1
+        return [counts[k] for k in sorted(counts)]
+
+
+def _current(area: float, process: BeadProcess, where: str) -> float:
+    current = (area - process.area_intercept) / process.area_slope
+    if not np.isfinite(current) or current <= 0.0:
+        raise ValueError(
+            f"the bead area law S = {process.area_slope} I + {process.area_intercept} gives a "
+            f"non-positive current ({current:.1f} A) for a {area:.2f} mm^2 bead at {where}"
+        )
+    return float(current)
+
+
+def _speed(area: float, process: BeadProcess) -> float:
+    return process.wire_feed_mm_s * math.pi * process.wire_diameter_mm**2 / (4.0 * area)
+
+
+def plan_passes(groove: GrooveProfile, process: BeadProcess | None = None, *, first_layer: int = 0) -> PassPlan:
+    """Plan backing, filling and capping layers for a measured V-groove.
+
+    Args:
+        groove: Groove geometry per station (``fill_mm`` > 0 plans only what is
+            left above a re-measured fill surface; then no backing pass is planned).
+        process: Process parameters (defaults: :class:`BeadProcess`).
+        first_layer: Layer index of the first planned layer (for re-planning).
+
+    Returns:
+        The plan, beads in welding order (bottom to top, left to right).
+
+    Raises:
+        ValueError: a groove too small for one bead, missing geometry, an area
+            law giving a non-positive current, or a bead too fast to weld - each
+            naming the station.
+    """
+    process = process or BeadProcess()
+    groove = check_groove(groove, process)
+    d, ang, g, f, fill = groove.depth_mm, groove.angle_deg, groove.gap_mm, groove.root_face_mm, groove.fill_mm
+    M = len(groove)
+    nominal = int(np.argsort(d)[M // 2])
+    dn, an, gn, fn, zn = float(d[nominal]), float(ang[nominal]), float(g[nominal]), float(f[nominal]), float(fill[nominal])
+
+    # ---- layer structure on the nominal station (heights above root level, mm)
+    cap_bottom = dn - process.cap_thickness_mm
+    layers: list[tuple[str, float, float, int]] = []  # (kind, z0, z1, n_beads)
+    z = zn
+    if zn <= 0.0:
+        # backing: root gap plus the bottom of the V up to the backing area
+        gap_area = gn * fn
+        h = _height_for_area(0.0, max(process.backing_area_mm2 - gap_area, 0.25 * process.backing_area_mm2), gn, an)
+        h = min(h, max(cap_bottom, 0.5 * dn))
+        layers.append((BACKING, 0.0, h, 1))
+        z = h
+    while cap_bottom - z > 1e-9:
+        h1 = _height_for_area(z, process.bead_area_mm2, gn, an)
+        n = max(1, math.ceil(float(_width(z + h1, gn, an)) / process.swing_mm))
+        h = _height_for_area(z, n * process.bead_area_mm2, gn, an)
+        n = max(1, math.ceil(float(_width(z + h, gn, an)) / process.swing_mm))
+        h = _height_for_area(z, n * process.bead_area_mm2, gn, an)
+        if z + h >= cap_bottom - 0.3 * h:
+            h = cap_bottom - z  # last filling layer takes what is left (eq. 10-11)
+            n = max(1, math.ceil(float(_width(z + h, gn, an)) / process.swing_mm))
+        layers.append((FILL, z, z + h, n))
+        z = z + h
+    top_w = float(_width(dn, gn, an)) + 2.0 * process.cap_overlap_mm
+    layers.append((CAP, max(z, cap_bottom), dn + process.cap_reinforcement_mm, max(1, math.ceil(top_w / process.swing_mm))))
+
+    # ---- scale to every station: fractions of the local fill range
+    z_lo_n = max(zn, 0.0)
+    span_n = dn - z_lo_n
+    bots_frac = np.array([(z0 - z_lo_n) / span_n for (_, z0, _, _) in layers])
+    tops_frac = np.array([(z1 - z_lo_n) / span_n for (_, _, z1, _) in layers])
+    z_lo = np.maximum(fill, 0.0)
+    span = d - z_lo
+    beads: list[Bead] = []
+    for li, (kind, _, _, n) in enumerate(layers):
+        z0 = z_lo + bots_frac[li] * span
+        z1 = d + process.cap_reinforcement_mm if kind == CAP else z_lo + tops_frac[li] * span
+        w0 = _width(z0, g, ang)
+        w1 = _width(d, g, ang) + 2.0 * process.cap_overlap_mm if kind == CAP else _width(z1, g, ang)
+        for j in range(n):
+            a0, a1 = j / n, (j + 1) / n
+            # columns of equal width, left (+y) to right; corners bl, br, tr, tl
+            yb0, yb1 = w0 / 2.0 - a0 * w0, w0 / 2.0 - a1 * w0
+            yt0, yt1 = w1 / 2.0 - a0 * w1, w1 / 2.0 - a1 * w1
+            poly = np.stack(
+                [np.stack([yb0, z0], -1), np.stack([yb1, z0], -1), np.stack([yt1, z1], -1), np.stack([yt0, z1], -1)],
+                axis=1,
+            )
+            area = _poly_area(poly)
+            if kind == BACKING:
+                area = area + g * f  # the backing pass also fills the root gap below the V
+            # aim: centre of the column's bottom edge, a quarter of the layer up (eq. 9)
+            yb, yt = 0.5 * (yb0 + yb1), 0.5 * (yt0 + yt1)
+            off_y = yb + 0.25 * (yt - yb)
+            off_z = z0 + 0.25 * (z1 - z0)
+            tilt = 0.0 if n == 1 else (-process.edge_tilt_deg if j == 0 else process.edge_tilt_deg if j == n - 1 else 0.0)
+            area_n = float(area[nominal])
+            where = f"station {nominal}, layer {first_layer + li}, bead {j}"
+            if area_n < process.min_bead_area_mm2:
+                raise ValueError(f"planned bead of {area_n:.2f} mm^2 at {where} is below the process minimum")
+            cur = _current(area_n, process, where)
+            spd = _speed(area_n, process)
+            if spd > process.max_speed_mm_s:
+                raise ValueError(
+                    f"bead at {where} needs {spd:.1f} mm/s travel speed, above the maximum {process.max_speed_mm_s}"
+                )
+            beads.append(
+                Bead(
+                    index=len(beads),
+                    layer=first_layer + li,
+                    column=j,
+                    kind=kind,
+                    offset_y_mm=off_y,
+                    offset_z_mm=off_z,
+                    polygon_yz_mm=poly,
+                    area_mm2=area,
+                    work_tilt_deg=float(tilt),
+                    current_a=cur,
+                    speed_mm_s=float(spd),
+                )
+            )
+    groove_area = _area_between(z_lo, d, g, ang) + np.where(fill <= 0, g * f, 0.0)
+    info = {
+        "nominal_station": nominal,
+        "layers": [{"kind": kd, "z0_mm": z0, "z1_mm": z1, "beads": nb} for (kd, z0, z1, nb) in layers],
+        "n_beads": len(beads),
+        "area_law": f"S = {process.area_slope} I + {process.area_intercept}",
+    }
+    return PassPlan(
+        beads=tuple(beads),
+        layer_tops_frac=tops_frac,
+        groove_area_mm2=groove_area,
+        process=process,
+        groove=groove,
+        first_layer=first_layer,
+        info=info,
+    )
+
+
+def _poly_area(poly: np.ndarray) -> np.ndarray:
+    """(M,) areas of (M, 4, 2) quadrilaterals (shoelace, absolute)."""
+    x, y = poly[..., 0], poly[..., 1]
+    return 0.5 * np.abs(np.sum(x * np.roll(y, -1, axis=-1) - np.roll(x, -1, axis=-1) * y, axis=-1))
+
+
+def filled_area(plan: PassPlan) -> np.ndarray:
+    """(M,) bead area inside the groove per station: every bead below the cap plus the
+    cap's band between its bottom and the top surface (its reinforcement excluded)."""
+    gr = plan.groove
+    total = np.zeros(len(gr))
+    for b in plan.beads:
+        if b.kind == CAP:
+            total += _area_between(b.polygon_yz_mm[:, 0, 1], gr.depth_mm, gr.gap_mm, gr.angle_deg) / sum(
+                1 for c in plan.beads if c.kind == CAP
+            )
+        else:
+            total += b.area_mm2
+    return total
+
+
+def layer_heights_mm(plan: PassPlan, station: int) -> list[tuple[float, float]]:
+    """(z_bottom, z_top) of each planned layer at one station, groove frame, mm."""
+    out: dict[int, tuple[float, float]] = {}
+    for b in plan.beads:
+        out.setdefault(b.layer, (float(b.polygon_yz_mm[station, 0, 1]), float(b.polygon_yz_mm[station, 2, 1])))
+    return [out[k] for k in sorted(out)]
+
+
+def replan_after_layers(
+    plan: PassPlan, groove: GrooveProfile, measured_fill_mm: np.ndarray, layers_done: int
+) -> tuple[PassPlan, dict]:
+    """Re-plan the remaining layers from a re-measured fill surface (dynamic re-planning).
+
+    Args:
+        plan: The plan being executed.
+        groove: The original groove geometry.
+        measured_fill_mm: (M,) measured fill-surface height above the root level
+            after ``layers_done`` layers.
+        layers_done: Number of layers welded so far.
+
+    Returns:
+        ``(new_plan, change)``: the plan for the remaining layers (layer indices
+        continue from ``layers_done``) and a report of what changed: planned vs
+        measured fill, layers and beads before and after.
+    """
+    fill = np.asarray(measured_fill_mm, dtype=np.float64).ravel()
+    if fill.shape != (len(groove),):
+        raise ValueError(f"measured_fill_mm must have one value per station ({len(groove)}), got {fill.shape}")
+    k = layers_done - plan.first_layer - 1
+    if not 0 <= k < plan.n_layers - 1:
+        raise ValueError(f"layers_done must be within {plan.first_layer + 1}..{plan.first_layer + plan.n_layers - 1}, got {layers_done}")
+    planned_fill = np.array([layer_heights_mm(plan, s)[k][1] for s in range(len(groove))])
+    new = plan_passes(
+        GrooveProfile(groove.depth_mm, groove.angle_deg, groove.gap_mm, groove.root_face_mm, fill),
+        plan.process,
+        first_layer=layers_done,
+    )
+    old_remaining = plan.beads_per_layer()[k + 1 :]
+    new_counts = new.beads_per_layer()
+    change = {
+        "layers_done": layers_done,
+        "planned_fill_mm_median": float(np.median(planned_fill)),
+        "measured_fill_mm_median": float(np.median(fill)),
+        "fill_error_mm_max": float(np.abs(fill - planned_fill).max()),
+        "remaining_layers_before": len(old_remaining),
+        "remaining_layers_after": len(new_counts),
+        "remaining_beads_before": int(sum(old_remaining)),
+        "remaining_beads_after": int(sum(new_counts)),
+        "beads_per_layer_before": old_remaining,
+        "beads_per_layer_after": new_counts,
+    }
+    return new, change
+
+
+def groove_from_path(path: SeamPath) -> GrooveProfile:
+    """The groove profile measured by the fine stage (``SeamPath.groove``).
+
+    Raises:
+        ValueError: the path carries no groove geometry (fine stage skipped).
+    """
+    need = ("depth_mm", "angle_deg", "gap_mm")
+    missing = [k for k in need if k not in path.groove]
+    if missing:
+        raise ValueError(
+            f"the {path.source} path has no groove geometry ({', '.join(missing)} missing): "
+            "multi-pass planning needs the fine (line-laser) stage"
+        )
+    n = len(path)
+    root_face = path.groove.get("root_face_mm", np.zeros(n))
+    return GrooveProfile(
+        depth_mm=np.asarray(path.groove["depth_mm"], dtype=np.float64),
+        angle_deg=np.asarray(path.groove["angle_deg"], dtype=np.float64),
+        gap_mm=np.asarray(path.groove["gap_mm"], dtype=np.float64),
+        root_face_mm=np.asarray(root_face, dtype=np.float64),
+    )
+
+
+def bead_paths(plan: PassPlan, path: SeamPath) -> list[SeamPath]:
+    """One offset path per bead, in welding order.
+
+    Each station's aim point is the root point plus the bead's lateral offset along
+    ``y = n x a`` and its vertical offset along the joint normal ``n``; tangents and
+    normals are those of the root path.
+
+    Args:
+        plan: The pass plan (one groove station per path point).
+        path: The (fine) root path the plan was made on.
+
+    Returns:
+        Paths with ``source = 'bead'`` and ``info`` holding layer, column, kind,
+        work tilt, current and speed.
+    """
+    if len(plan.groove) != len(path):
+        raise ValueError(f"plan has {len(plan.groove)} stations but the path has {len(path)} points")
+    n = path.normals_base
+    a = path.tangents_base
+    lat = np.cross(n, a)
+    lat /= np.linalg.norm(lat, axis=1, keepdims=True)
+    out = []
+    for b in plan.beads:
+        pts = path.points_base + lat * b.offset_y_mm[:, None] + n * b.offset_z_mm[:, None]
+        seg = np.linalg.norm(np.diff(pts, axis=0), axis=1)
+        s = np.concatenate([[0.0], np.cumsum(seg)])
+        out.append(
+            SeamPath(
+                points_base=pts,
+                tangents_base=a.copy(),
+                arc_length_mm=s,
+                normals_base=n.copy(),
+                confidence=path.confidence.copy(),
+                source="bead",
+                info={
+                    "bead": b.index,
+                    "layer": b.layer,
+                    "column": b.column,
+                    "kind": b.kind,
+                    "work_tilt_deg": b.work_tilt_deg,
+                    "current_a": b.current_a,
+                    "speed_mm_s": b.speed_mm_s,
+                },
+            )
+        )
+    return out
