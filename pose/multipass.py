@@ -30,7 +30,9 @@ How the paper's rules are read here (the printed equations are loose):
   centre of its column's bottom edge, raised by a quarter of the layer height.
 * eq. 10-13, last filling layer and cap: the cap has thickness ``d_k`` (inside
   the groove) plus a reinforcement above the top surface, and covers the top
-  width plus an overlap on each side; the filling layers take ``d - d_k``.
+  width plus an overlap on each side; the filling layers take ``d - d_k``. The
+  last filling layer takes what is left below the cap (eq. 10-11) with
+  ``n'' = ceil(S_i / S_r)`` beads (eq. 13), at least as many as its width needs.
 
 Layer heights come from the target bead area: a layer of ``n`` beads gets the
 height whose trapezoid area is ``n * S_target``. The plan partitions the
@@ -291,8 +293,15 @@ def plan_passes(groove: GrooveProfile, process: BeadProcess | None = None, *, fi
         n = max(1, math.ceil(float(_width(z + h, gn, an)) / process.swing_mm))
         h = _height_for_area(z, n * process.bead_area_mm2, gn, an)
         if z + h >= cap_bottom - 0.3 * h:
-            h = cap_bottom - z  # last filling layer takes what is left (eq. 10-11)
-            n = max(1, math.ceil(float(_width(z + h, gn, an)) / process.swing_mm))
+            # last filling layer takes what is left (eq. 10-11); its bead count is
+            # its area over the bead area (eq. 13), at least what its width needs (eq. 8)
+            h = cap_bottom - z
+            s_last = float(_area_between(z, cap_bottom, gn, an))
+            n = max(
+                1,
+                math.ceil(float(_width(z + h, gn, an)) / process.swing_mm),
+                math.ceil(s_last / process.bead_area_mm2 - 1e-9),
+            )
         layers.append((FILL, z, z + h, n))
         z = z + h
     top_w = float(_width(dn, gn, an)) + 2.0 * process.cap_overlap_mm

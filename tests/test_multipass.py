@@ -1,0 +1,135 @@
+"""Multi-pass planning against the groove geometry of the workpiece (seed 004 rules)."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from pointcloud.types import SeamPath
+from pose.multipass import (
+    CAP,
+    BeadProcess,
+    GrooveProfile,
+    bead_paths,
+    filled_area,
+    groove_from_path,
+    layer_heights_mm,
+    plan_passes,
+    replan_after_layers,
+)
+from structured_light.workpieces import default_params, make_workpiece
+
+
+def _thick_groove(n=60, depth_var=0.0):
+    wp = make_workpiece(default_params("straight", thickness_mm=20.0, groove_angle_deg=60.0, root_gap_mm=1.5), 0)
+    idx = np.linspace(0, len(wp.seam_base) - 1, n).astype(int)
+    d = wp.groove["depth_mm"][idx] + depth_var * np.sin(np.linspace(0, np.pi, n))
+    return wp, idx, GrooveProfile(d, wp.groove["angle_deg"][idx], wp.groove["gap_mm"][idx], wp.groove["root_face_mm"][idx])
+
+
+def _true_area(d, g, f, angle_deg):
+    return g * f + d * (g + d * math.tan(math.radians(angle_deg) / 2))
+
+
+def test_beads_fill_the_groove_area_and_layers_do_not_overlap():
+    wp, _, groove = _thick_groove(depth_var=0.6)
+    plan = plan_passes(groove)
+    p = wp.params
+    truth = _true_area(groove.depth_mm, p.root_gap_mm, p.root_face_mm, p.groove_angle_deg)
+    assert np.all(np.abs(filled_area(plan) / truth - 1.0) < 0.03)
+    assert plan.n_layers >= 4 and plan.beads_per_layer()[0] == 1
+    for s in (0, 30, 59):
+        layers = layer_heights_mm(plan, s)
+        for (_, t0), (b1, _) in zip(layers[:-1], layers[1:], strict=True):
+            assert t0 <= b1 + 1e-9 and abs(t0 - b1) < 1e-9  # stacked, no overlap, no gap
+        # beads in one layer are side by side, left to right
+        for layer in {b.layer for b in plan.beads}:
+            row = [b for b in plan.beads if b.layer == layer]
+            for left, right in zip(row[:-1], row[1:], strict=True):
+                assert abs(left.polygon_yz_mm[s, 1, 0] - right.polygon_yz_mm[s, 0, 0]) < 1e-9
+                assert left.offset_y_mm[s] > right.offset_y_mm[s]
+
+
+def test_cap_covers_the_top_width_and_edge_beads_tilt():
+    wp, _, groove = _thick_groove()
+    plan = plan_passes(groove)
+    caps = [b for b in plan.beads if b.kind == CAP]
+    top_w = groove.gap_mm + 2 * groove.depth_mm * math.tan(math.radians(30.0))
+    span = caps[0].polygon_yz_mm[:, 3, 0] - caps[-1].polygon_yz_mm[:, 2, 0]
+    assert np.all(span >= top_w)
+    assert np.all(caps[0].polygon_yz_mm[:, 2, 1] > groove.depth_mm)  # reinforcement above the top
+    multi = [b for b in plan.beads if plan.beads_per_layer()[b.layer] > 1]
+    assert {b.work_tilt_deg for b in multi} >= {-20.0, 20.0}
+    # area law eq. 5 and eq. 4 are honoured for every bead
+    pr = plan.process
+    for b in plan.beads:
+        a = float(b.area_mm2[plan.info["nominal_station"]])
+        assert abs(pr.area_slope * b.current_a + pr.area_intercept - a) < 1e-9
+        assert abs(pr.wire_feed_mm_s * math.pi * pr.wire_diameter_mm**2 / (4 * b.speed_mm_s) - a) < 1e-9
+
+
+def test_bead_offsets_follow_the_groove_along_the_seam():
+    _, _, groove = _thick_groove(depth_var=1.0)
+    plan = plan_passes(groove)
+    last_fill = [b for b in plan.beads if b.kind == "fill"][-1]
+    # deeper stations put the same bead higher: offsets are not constant
+    assert np.ptp(last_fill.offset_z_mm) > 0.3
+    assert np.corrcoef(last_fill.offset_z_mm, groove.depth_mm)[0, 1] > 0.99
+
+
+def test_replanning_after_a_thin_layer_adds_beads_or_layers():
+    _, _, groove = _thick_groove()
+    plan = plan_passes(groove)
+    done = 2
+    planned_top = np.array([layer_heights_mm(plan, s)[done - 1][1] for s in range(len(groove))])
+    same, change_same = replan_after_layers(plan, groove, planned_top, done)
+    assert change_same["remaining_beads_after"] == change_same["remaining_beads_before"]
+    # a deliberately thin second layer: only a quarter of its planned height came out
+    bottom = np.array([layer_heights_mm(plan, s)[done - 1][0] for s in range(len(groove))])
+    thin = bottom + 0.25 * (planned_top - bottom)
+    extra = np.median(planned_top - thin)
+    assert extra > 3.5
+    new, change = replan_after_layers(plan, groove, thin, done)
+    assert (change["remaining_beads_after"] > change["remaining_beads_before"]) or (
+        change["remaining_layers_after"] > change["remaining_layers_before"]
+    )
+    assert new.beads[0].layer == done and new.beads[0].kind == "fill"
+    # the new plan fills exactly what is left above the measured surface
+    assert np.allclose(filled_area(new), new.groove_area_mm2)
+
+
+def test_impossible_inputs_name_the_station():
+    _, _, groove = _thick_groove()
+    shallow = GrooveProfile(np.r_[groove.depth_mm[:10], 0.2, groove.depth_mm[11:]], groove.angle_deg, groove.gap_mm,
+                            groove.root_face_mm)
+    with pytest.raises(ValueError, match="station 10"):
+        plan_passes(shallow)
+    with pytest.raises(ValueError, match="non-positive current"):
+        plan_passes(groove, BeadProcess(area_intercept=40.0))
+    missing = GrooveProfile(np.r_[groove.depth_mm[:5], np.nan, groove.depth_mm[6:]], groove.angle_deg,
+                            groove.gap_mm, groove.root_face_mm)
+    with pytest.raises(ValueError, match="station 5"):
+        plan_passes(missing)
+    coarse = SeamPath(np.zeros((3, 3)), np.tile([1.0, 0, 0], (3, 1)), np.arange(3.0), np.tile([0, 0, 1.0], (3, 1)),
+                      np.ones(3))
+    with pytest.raises(ValueError, match="fine"):
+        groove_from_path(coarse)
+
+
+def test_bead_paths_are_offset_in_the_seam_frame():
+    wp, idx, groove = _thick_groove()
+    plan = plan_passes(groove)
+    pts = wp.seam_base[idx]
+    n = np.tile(wp.plate_normal_base, (len(idx), 1))
+    path = SeamPath(pts, wp.seam_tangent_base[idx], np.linspace(0, 140, len(idx)), n, np.ones(len(idx)),
+                    source="fine")
+    paths = bead_paths(plan, path)
+    assert len(paths) == len(plan.beads)
+    for b, bp in zip(plan.beads, paths, strict=True):
+        rel = bp.points_base - pts
+        assert np.allclose(rel @ wp.plate_normal_base, b.offset_z_mm, atol=1e-9)
+        lat = np.cross(wp.plate_normal_base, wp.seam_tangent_base[idx])
+        assert np.allclose(np.einsum("ij,ij->i", rel, lat / np.linalg.norm(lat, axis=1, keepdims=True)),
+                           b.offset_y_mm, atol=1e-9)
