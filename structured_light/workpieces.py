@@ -42,6 +42,12 @@ from scipy.spatial.transform import Rotation
 
 WORKPIECE_KINDS = ("straight", "curved", "zigzag", "fillet")
 
+#: Named parameter presets beyond the four kinds (name -> kind and overrides).
+PRESETS: dict[str, dict[str, object]] = {
+    # medium/thick plate for multi-layer multi-pass welding (seed 004)
+    "thick": {"kind": "straight", "thickness_mm": 20.0, "root_gap_mm": 1.5, "root_face_mm": 1.5},
+}
+
 #: Spacing of the dense ground-truth seam polyline, mm.
 SEAM_STEP_MM = 0.25
 
@@ -94,7 +100,12 @@ class WorkpieceParams:
 
 
 def default_params(kind: str, **overrides: object) -> WorkpieceParams:
-    """Default parameters for a workpiece kind, with overrides."""
+    """Default parameters for a workpiece kind or preset name (``PRESETS``), with overrides."""
+    if kind in PRESETS:
+        preset = dict(PRESETS[kind])
+        base_kind = str(preset.pop("kind"))
+        preset.update(overrides)
+        return default_params(base_kind, **preset)
     if kind not in WORKPIECE_KINDS:
         raise ValueError(f"unknown workpiece {kind!r}; choose one of {', '.join(WORKPIECE_KINDS)}")
     base: dict[str, object] = {"kind": kind}
