@@ -68,7 +68,7 @@ def _load_config(path: Path | None) -> PipelineConfig:
 )
 def simulate(
     out: Annotated[Path, typer.Option("--out", "-o", help="Folder to write the capture set to.")],
-    workpiece: Annotated[str, typer.Option(help="straight | curved | zigzag | fillet")] = "zigzag",
+    workpiece: Annotated[str, typer.Option(help="straight | curved | zigzag | fillet | thick")] = "zigzag",
     seed: Annotated[int, typer.Option(help="Seed of the placement, texture and noise.")] = 0,
     profile: Annotated[str, typer.Option(help="Rig profile: test | reference")] = "test",
     noise: Annotated[str, typer.Option(help="Noise profile: clean | shop | harsh")] = "shop",
@@ -82,11 +82,12 @@ def simulate(
     from structured_light.patterns import make_sequence, n_bits  # noqa: F401
     from structured_light.render import get_noise_profile
     from structured_light.rig import get_profile
-    from structured_light.workpieces import WORKPIECE_KINDS
+    from structured_light.workpieces import PRESETS, WORKPIECE_KINDS
 
     def _do() -> None:
-        if workpiece not in WORKPIECE_KINDS:
-            raise UserError(f"unknown workpiece {workpiece!r}; choose one of {', '.join(WORKPIECE_KINDS)}")
+        if workpiece not in WORKPIECE_KINDS and workpiece not in PRESETS:
+            names = ", ".join((*WORKPIECE_KINDS, *PRESETS))
+            raise UserError(f"unknown workpiece {workpiece!r}; choose one of {names}")
         prof = get_profile(profile)
         get_noise_profile(noise)
         check_output_dir(out, force=force)
