@@ -1,0 +1,342 @@
+"""The benchmark: the project's own version of the paper's Tables 1 and 2.
+
+``globallocal bench --profile reference --seeds 3 --out DIR`` simulates each
+benchmark workpiece with K seeds on the virtual rig, runs the whole pipeline on
+each capture, and writes
+
+* ``DIR/bench.json``: every run's report plus the aggregates (median and spread
+  over seeds) and the machine it ran on;
+* ``DIR/bench.md``: the accuracy table (coarse and fine against the truth, fine
+  vs coarse like the paper's Table 2, completeness, start/end and groove errors)
+  and the timing table (median per stage beside the paper's Table 1);
+* ``DIR/error_along_seam.png`` and ``DIR/stage_times.png`` (matplotlib).
+
+Runs are sequential on purpose: timings of parallel runs on a 2-core machine
+would measure the contention, not the pipeline.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import os
+import platform
+import time
+from collections.abc import Callable, Sequence
+from datetime import datetime, timezone
+from pathlib import Path
+
+import numpy as np
+
+from globallocal.capture_io import write_json_atomic
+from globallocal.config import PipelineConfig, SimulateConfig
+
+log = logging.getLogger(__name__)
+
+BENCH_WORKPIECES = ("straight", "curved", "zigzag", "fillet")
+
+#: Seed 002, Table 1 (ms) and Table 2 (coarse vs laser, mm), for the tables' side columns.
+PAPER_TABLE1_MS = {"decode": 4703.0, "seam_points": 43.0, "path": 87.0, "total": 4832.0}
+PAPER_TABLE2_RMSE_MM = {"straight": (0.72, 0.65, 0.71), "curved": (0.65, 0.61, 0.73), "zigzag": (0.67, 0.75, 0.81)}
+PAPER_TABLE2_MAX_MM = {"straight": (1.45, 1.71, 2.05), "curved": (1.82, 1.75, 1.98), "zigzag": (1.59, 1.69, 1.91)}
+
+#: Timing rows in report order: key in report.json's timings_s -> label.
+TIMING_ROWS = (
+    ("decode", "decode + triangulation"),
+    ("segment", "segmentation"),
+    ("seam_points", "seam points"),
+    ("path", "path fitting"),
+    ("rescan", "line-laser rescan (all frames)"),
+    ("rescan_per_frame", "stripe processing per frame"),
+    ("poses", "torch poses"),
+    ("export", "job export"),
+    ("total", "end to end (after loading)"),
+)
+
+
+def _get(d: dict, dotted: str) -> object:
+    cur: object = d
+    for k in dotted.split("."):
+        if not isinstance(cur, dict) or k not in cur:
+            return None
+        cur = cur[k]
+    return cur
+
+
+def _stat(values: list) -> dict:
+    """Median and spread (min, max) of the finite values; None if there are none."""
+    arr = np.array([v for v in values if v is not None and np.all(np.isfinite(v))], dtype=np.float64)
+    if arr.size == 0:
+        return {"median": None, "min": None, "max": None, "n": 0}
+    return {
+        "median": np.median(arr, axis=0).tolist(),
+        "min": arr.min(axis=0).tolist(),
+        "max": arr.max(axis=0).tolist(),
+        "n": int(arr.shape[0]),
+    }
+
+
+ACCURACY_KEYS = (
+    "accuracy.coarse.rmse_mm",
+    "accuracy.coarse.max_mm",
+    "accuracy.coarse.rmse_3d_mm",
+    "accuracy.coarse.max_3d_mm",
+    "accuracy.coarse.completeness",
+    "accuracy.coarse.start_error_mm",
+    "accuracy.coarse.end_error_mm",
+    "accuracy.fine.rmse_mm",
+    "accuracy.fine.max_mm",
+    "accuracy.fine.rmse_3d_mm",
+    "accuracy.fine.max_3d_mm",
+    "accuracy.fine.completeness",
+    "accuracy.fine.start_error_mm",
+    "accuracy.fine.end_error_mm",
+    "accuracy.fine_vs_coarse.rmse_mm",
+    "accuracy.fine_vs_coarse.max_mm",
+    "accuracy.groove.top_width_mm",
+    "accuracy.groove.depth_mm",
+    "accuracy.groove.angle_deg",
+)
+
+
+def aggregate(runs: list[dict]) -> dict:
+    """Per-workpiece median and spread of accuracy and timing over seeds."""
+    out: dict = {}
+    for wp in sorted({r["workpiece"] for r in runs}):
+        rs = [r["report"] for r in runs if r["workpiece"] == wp and r.get("report")]
+        acc = {k: _stat([_get(r, k) for r in rs]) for k in ACCURACY_KEYS}
+        tim = {k: _stat([_get(r, f"timings_s.{k}") for r in rs]) for k, _ in TIMING_ROWS}
+        out[wp] = {"accuracy": acc, "timings_s": tim, "n_runs": len(rs),
+                   "failures": [r["error"] for r in runs if r["workpiece"] == wp and r.get("error")]}
+    return out
+
+
+def _fmt(v: object, nd: int = 3) -> str:
+    if v is None:
+        return "-"
+    if isinstance(v, list):
+        return " / ".join(_fmt(x, nd) for x in v)
+    return f"{float(v):.{nd}f}"
+
+
+def _cell(stat: dict, nd: int = 3) -> str:
+    """'median (min-max)' for scalars, medians only for vectors."""
+    med = stat.get("median")
+    if med is None:
+        return "-"
+    if isinstance(med, list) or stat["n"] < 2:
+        return _fmt(med, nd)
+    return f"{_fmt(med, nd)} ({_fmt(stat['min'], nd)}-{_fmt(stat['max'], nd)})"
+
+
+def render_markdown(result: dict) -> str:
+    """The benchmark tables as Markdown."""
+    agg = result["aggregate"]
+    m = result["machine"]
+    lines = [
+        f"# Benchmark: profile `{result['profile']}`, noise `{result['noise']}`, {result['seeds']} seed(s) per workpiece",
+        "",
+        f"Machine: {m['cpu_count']} cores, {m['platform']}, Python {m['python']}; {result['date']}. "
+        f"Wall time {result['wall_s']:.0f} s. Reproduce: `{result['command']}`.",
+        "",
+        "Each cell: median over seeds (with min-max where one number is shown); X / Y / Z per axis.",
+        "",
+        "## Accuracy against the virtual rig's truth (mm)",
+        "",
+        "| workpiece | coarse RMSE X / Y / Z | coarse max X / Y / Z | coarse RMSE 3D | fine RMSE X / Y / Z "
+        "| fine max X / Y / Z | fine RMSE 3D | completeness coarse / fine | start / end error (fine) |",
+        "|---|---|---|---|---|---|---|---|---|",
+    ]
+    for wp, a in agg.items():
+        acc = a["accuracy"]
+        lines.append(
+            f"| {wp} | {_cell(acc['accuracy.coarse.rmse_mm'])} | {_cell(acc['accuracy.coarse.max_mm'])} "
+            f"| {_cell(acc['accuracy.coarse.rmse_3d_mm'])} | {_cell(acc['accuracy.fine.rmse_mm'])} "
+            f"| {_cell(acc['accuracy.fine.max_mm'])} | {_cell(acc['accuracy.fine.rmse_3d_mm'])} "
+            f"| {_cell(acc['accuracy.coarse.completeness'])} / {_cell(acc['accuracy.fine.completeness'])} "
+            f"| {_cell(acc['accuracy.fine.start_error_mm'])} / {_cell(acc['accuracy.fine.end_error_mm'])} |"
+        )
+    lines += [
+        "",
+        "## Fine vs coarse (the paper's Table 2 comparison, mm)",
+        "",
+        "| workpiece | ours RMSE X / Y / Z | ours max X / Y / Z | paper RMSE X / Y / Z | paper max X / Y / Z |",
+        "|---|---|---|---|---|",
+    ]
+    for wp, a in agg.items():
+        acc = a["accuracy"]
+        pr = PAPER_TABLE2_RMSE_MM.get(wp)
+        pm = PAPER_TABLE2_MAX_MM.get(wp)
+        lines.append(
+            f"| {wp} | {_cell(acc['accuracy.fine_vs_coarse.rmse_mm'])} | {_cell(acc['accuracy.fine_vs_coarse.max_mm'])} "
+            f"| {_fmt(list(pr), 2) if pr else '-'} | {_fmt(list(pm), 2) if pm else '-'} |"
+        )
+    lines += [
+        "",
+        "## Groove geometry error (fine stage vs workpiece parameters)",
+        "",
+        "| workpiece | top width (mm) | depth (mm) | included angle (deg) |",
+        "|---|---|---|---|",
+    ]
+    for wp, a in agg.items():
+        acc = a["accuracy"]
+        lines.append(
+            f"| {wp} | {_cell(acc['accuracy.groove.top_width_mm'])} | {_cell(acc['accuracy.groove.depth_mm'])} "
+            f"| {_cell(acc['accuracy.groove.angle_deg'])} |"
+        )
+    lines += [
+        "",
+        f"## Stage times (ms, median over all runs, {m['cpu_count']} cores)",
+        "",
+        "| stage | " + " | ".join(agg) + " | paper Table 1 |",
+        "|---|" + "---|" * (len(agg) + 1),
+    ]
+    for key, label in TIMING_ROWS:
+        cells = []
+        for a in agg.values():
+            med = a["timings_s"][key]["median"]
+            cells.append("-" if med is None else f"{1000.0 * float(med):.1f}")
+        paper = PAPER_TABLE1_MS.get(key)
+        lines.append(f"| {label} | " + " | ".join(cells) + f" | {'-' if paper is None else f'{paper:.0f}'} |")
+    lines += [
+        "",
+        "The paper's 4703 ms for the 3D reconstruction is dominated by image acquisition with a 7 fps camera; "
+        "ours is decoding and triangulation of images already in memory (rendering and PNG loading excluded).",
+    ]
+    fails = {wp: a["failures"] for wp, a in agg.items() if a["failures"]}
+    if fails:
+        lines += ["", "## Failed runs", ""] + [f"- {wp}: {f}" for wp, fl in fails.items() for f in fl]
+    return "\n".join(lines) + "\n"
+
+
+def _plots(runs: list[dict], agg: dict, out: Path) -> list[str]:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    written = []
+    wps = [wp for wp in agg]
+    fig, axes = plt.subplots(len(wps), 1, figsize=(8, 2.4 * len(wps)), squeeze=False)
+    for ax, wp in zip(axes[:, 0], wps, strict=True):
+        for r in runs:
+            if r["workpiece"] != wp or not r.get("errors_along"):
+                continue
+            for stage, style in (("coarse", "-"), ("fine", "-")):
+                e = r["errors_along"].get(stage)
+                if e:
+                    ax.plot(e["s_mm"], e["error_mm"], style, lw=0.8, label=f"{stage} seed {r['seed']}")
+        ax.set_title(wp)
+        ax.set_ylabel("3D error (mm)")
+        ax.grid(alpha=0.3)
+        if ax.lines:
+            ax.legend(fontsize=6, ncol=3)
+    axes[-1, 0].set_xlabel("arc length along the seam (mm)")
+    fig.tight_layout()
+    fig.savefig(out / "error_along_seam.png", dpi=110)
+    plt.close(fig)
+    written.append("error_along_seam.png")
+    fig, ax = plt.subplots(figsize=(8, 3.5))
+    keys = [k for k, _ in TIMING_ROWS if k != "total"]
+    width = 0.8 / max(len(wps), 1)
+    for i, wp in enumerate(wps):
+        vals = [1000.0 * float(agg[wp]["timings_s"][k]["median"] or 0.0) for k in keys]
+        ax.bar(np.arange(len(keys)) + i * width, vals, width, label=wp)
+    ax.set_xticks(np.arange(len(keys)) + 0.4 - width / 2)
+    ax.set_xticklabels(keys, rotation=20, fontsize=8)
+    ax.set_ylabel("ms (median)")
+    ax.set_yscale("symlog", linthresh=10)
+    ax.legend(fontsize=8)
+    ax.grid(alpha=0.3, axis="y")
+    fig.tight_layout()
+    fig.savefig(out / "stage_times.png", dpi=110)
+    plt.close(fig)
+    written.append("stage_times.png")
+    return written
+
+
+def run_bench(
+    *,
+    profile: str = "test",
+    seeds: int = 3,
+    noise: str = "shop",
+    workpieces: Sequence[str] = BENCH_WORKPIECES,
+    out: Path,
+    cfg: PipelineConfig | None = None,
+    keep_sets: bool = False,
+    progress: Callable[[str], None] | None = None,
+    command: str = "",
+) -> dict:
+    """Simulate and run the benchmark suite; write bench.json, bench.md and plots.
+
+    Args:
+        profile: Rig profile of the simulated captures.
+        seeds: Seeds per workpiece (0..K-1).
+        noise: Noise profile.
+        workpieces: Workpiece kinds to run.
+        out: Output folder (created).
+        cfg: Pipeline configuration (defaults otherwise).
+        keep_sets: Keep each run's results folder under ``out/runs``.
+        progress: Called with a label before each run.
+        command: The command line, recorded for reproduction.
+
+    Returns:
+        The bench.json content.
+    """
+    from globallocal.pipeline import run_capture
+    from globallocal.simulate import simulate_capture
+
+    if seeds < 1:
+        raise ValueError(f"--seeds must be >= 1, got {seeds}")
+    cfg = cfg or PipelineConfig()
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    runs_dir = out / "runs"
+    t_all = time.perf_counter()
+    runs: list[dict] = []
+    for wp in workpieces:
+        for seed in range(seeds):
+            label = f"{wp} seed {seed}"
+            if progress is not None:
+                progress(label)
+            rec: dict = {"workpiece": wp, "seed": seed}
+            try:
+                sim = SimulateConfig(workpiece=wp, profile=profile, noise=noise, seed=seed)
+                t0 = time.perf_counter()
+                capture, _ = simulate_capture(sim)
+                rec["simulate_s"] = time.perf_counter() - t0
+                run_cfg = cfg.model_copy(update={"simulate": sim})
+                report = run_capture(capture, run_cfg, runs_dir / f"{wp}_s{seed}")
+                rec["report"] = report
+                rec["errors_along"] = report.get("errors_along", {})
+            except Exception as exc:  # one failed run must not stop the benchmark
+                log.warning("bench run %s failed: %s", label, exc)
+                rec["error"] = f"seed {seed}: {type(exc).__name__}: {exc}"
+            runs.append(rec)
+    agg = aggregate(runs)
+    result = {
+        "profile": profile,
+        "noise": noise,
+        "seeds": seeds,
+        "workpieces": list(workpieces),
+        "date": datetime.now(timezone.utc).strftime("%Y-%m-%d %H:%M UTC"),
+        "wall_s": time.perf_counter() - t_all,
+        "command": command or f"globallocal bench --profile {profile} --seeds {seeds} --noise {noise} --out {out}",
+        "machine": {"cpu_count": os.cpu_count(), "platform": platform.platform(), "python": platform.python_version()},
+        "aggregate": agg,
+        "runs": [{k: v for k, v in r.items() if k != "errors_along"} for r in runs],
+    }
+    result["plots"] = _plots(runs, agg, out)
+    write_json_atomic(out / "bench.json", result)
+    tmp = out / ".bench.md.tmp"
+    tmp.write_text(render_markdown(result))
+    os.replace(tmp, out / "bench.md")
+    if not keep_sets:
+        import shutil
+
+        shutil.rmtree(runs_dir, ignore_errors=True)
+    return result
+
+
+def load_thresholds(path: Path) -> dict:
+    return json.loads(Path(path).read_text())
