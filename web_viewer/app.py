@@ -1,0 +1,623 @@
+"""The browser viewer (viser): cloud, paths, torch poses, sliders that re-run stages, job export.
+
+Scene nodes (base frame, mm, +Z up), by name:
+
+==================  =========================================================
+``/part``           truth part mesh (synthetic sets)
+``/cloud``          decoded cloud, coloured by segment or in real colour
+``/paths/coarse``   coarse path (line segments, coloured by error vs truth)
+``/paths/fine``     fine (line-laser) path
+``/paths/truth``    truth seam (synthetic sets)
+``/errors/coarse``  coarse stations coloured by error (synthetic sets)
+``/errors/fine``    fine stations coloured by error (synthetic sets)
+``/poses``          torch poses, one batched-axes node (click a frame)
+``/selected``       the clicked torch frame
+``/grid``           1 cm grid under the part
+==================  =========================================================
+
+Heavy work (loading a set, re-running the coarse stage, torch poses) runs on a
+worker thread, never on viser's event loop; slider moves that arrive while a
+run is busy are coalesced so only the latest value is computed.
+"""
+
+from __future__ import annotations
+
+import logging
+import threading
+import time
+from collections import OrderedDict
+from collections.abc import Callable
+from concurrent.futures import ThreadPoolExecutor
+from pathlib import Path
+
+import numpy as np
+import viser
+from scipy.spatial.transform import Rotation
+
+from pointcloud.types import (
+    LABEL_GROOVE,
+    LABEL_NAMES,
+    LABEL_OTHER,
+    LABEL_PLATE,
+    LABEL_REJECTED,
+    LABEL_SEAM,
+    SeamPath,
+)
+from pose.types import TorchPoses
+from web_viewer.results import ResultSet, find_result_sets, load_result_set
+from web_viewer.stages import (
+    EXPORT_FORMATS,
+    accuracy,
+    available_formats,
+    compute_poses,
+    export_job,
+    recompute_coarse,
+    station_deviation,
+)
+
+log = logging.getLogger(__name__)
+
+#: RGB colour per segment label.
+SEGMENT_COLORS = {
+    LABEL_REJECTED: (70, 70, 70),
+    LABEL_PLATE: (150, 170, 200),
+    LABEL_GROOVE: (240, 160, 40),
+    LABEL_SEAM: (220, 30, 30),
+    LABEL_OTHER: (205, 205, 205),
+}
+PATH_COLORS = {"coarse": (30, 90, 230), "fine": (150, 40, 200), "truth": (20, 160, 60)}
+#: Error colour scale: green at 0, yellow at the coarse target, red at ERROR_RED_MM and beyond.
+ERROR_TARGET_MM = 0.30
+ERROR_RED_MM = 0.80
+DEFAULT_MAX_POINTS = 300_000
+
+
+def error_colors(err_mm: np.ndarray) -> np.ndarray:
+    """(M,) errors in mm to (M, 3) uint8 colours: green -> yellow (0.3 mm) -> red (0.8 mm)."""
+    e = np.asarray(err_mm, np.float64)
+    u = np.clip(e / ERROR_TARGET_MM, 0.0, 1.0)
+    v = np.clip((e - ERROR_TARGET_MM) / (ERROR_RED_MM - ERROR_TARGET_MM), 0.0, 1.0)
+    r = np.where(e <= ERROR_TARGET_MM, 40 + 215 * u, 255)
+    g = np.where(e <= ERROR_TARGET_MM, 190 + 20 * u, 210 * (1 - v) + 30 * v)
+    b = np.where(e <= ERROR_TARGET_MM, 60 * (1 - u), 30)
+    return np.stack([r, g, b], axis=1).astype(np.uint8)
+
+
+def segment_colors(labels: np.ndarray) -> np.ndarray:
+    """(N,) labels to (N, 3) uint8 colours."""
+    lut = np.zeros((256, 3), np.uint8)
+    for k, c in SEGMENT_COLORS.items():
+        lut[k] = c
+    return lut[np.asarray(labels, np.int64) & 0xFF]
+
+
+def decimate(labels: np.ndarray, max_points: int, *, seed: int = 0) -> np.ndarray:
+    """Indices of at most ``max_points`` points, keeping every seam point.
+
+    Args:
+        labels: (N,) segment labels.
+        max_points: Upper bound (>= 1).
+        seed: Seed of the random subset.
+
+    Returns:
+        Sorted (K,) int64 indices, K <= max(max_points, number of seam points).
+    """
+    n = len(labels)
+    if n <= max_points:
+        return np.arange(n)
+    seam = np.flatnonzero(labels == LABEL_SEAM)
+    rest = np.flatnonzero(labels != LABEL_SEAM)
+    k = max(max_points - len(seam), 0)
+    pick = np.random.default_rng(seed).choice(rest, size=min(k, len(rest)), replace=False)
+    return np.sort(np.concatenate([seam, pick]))
+
+
+def _segments(points: np.ndarray) -> np.ndarray:
+    """(M, 3) polyline to (M-1, 2, 3) segments."""
+    return np.stack([points[:-1], points[1:]], axis=1)
+
+
+def _fmt(v: object, nd: int = 3) -> str:
+    if isinstance(v, (list, tuple)):
+        return " ".join(_fmt(x, nd) for x in v)
+    if isinstance(v, (int, float, np.floating)) and np.isfinite(v):
+        return f"{float(v):.{nd}f}"
+    return "-"
+
+
+class ViewerApp:
+    """One viser server showing a results folder (or a batch of them).
+
+    Args:
+        results_dir: A results folder, or a batch results folder holding several.
+        host: Interface to bind (default loopback only).
+        port: Port; 0 picks a free one, a busy one moves to the next free port
+            (read :attr:`port`).
+        max_points: Cloud points sent to the browser; larger clouds are decimated.
+        point_size_mm: Rendered point size, mm.
+
+    Raises:
+        ValueError: ``results_dir`` holds no complete results folder.
+    """
+
+    def __init__(
+        self,
+        results_dir: str | Path,
+        *,
+        host: str = "127.0.0.1",
+        port: int = 8080,
+        max_points: int = DEFAULT_MAX_POINTS,
+        point_size_mm: float = 0.6,
+    ) -> None:
+        self.results_dir = Path(results_dir)
+        self.set_paths = find_result_sets(self.results_dir)
+        if not self.set_paths:
+            raise ValueError(f"{self.results_dir} holds no complete results folder (report.json, cloud.ply, ...)")
+        if max_points < 1:
+            raise ValueError(f"max_points must be >= 1, got {max_points}")
+        self.max_points = int(max_points)
+        self.point_size_mm = float(point_size_mm)
+        self._lock = threading.RLock()
+        self._pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="viewer-stage")
+        self._pending: OrderedDict[str, Callable[[], None]] = OrderedDict()
+        self._running = False
+        self._idle = threading.Event()
+        self._idle.set()
+        self._stopped = False
+        self.last_error: str | None = None
+        self.result: ResultSet | None = None
+        self.coarse: SeamPath | None = None
+        self.labels: np.ndarray | None = None
+        self.poses: TorchPoses | None = None
+        self.pose_path: SeamPath | None = None
+        self.selected_pose: int | None = None
+        self.timings_s: dict[str, float] = {}
+        self._cloud_idx = np.zeros(0, np.int64)
+        self._quiet = False
+
+        self.server = viser.ViserServer(host=host, port=port, verbose=False)
+        self.host = host
+        self.port = int(self.server.get_port())
+        self.server.scene.set_up_direction("+z")
+        self.server.gui.configure_theme(control_width="large", dark_mode=False, show_logo=False)
+        self._build_gui()
+        self._load(self.set_paths[0].name)
+        self._status("ready")
+
+    # ------------------------------------------------------------- basics
+    @property
+    def url(self) -> str:
+        """The address to open in a browser."""
+        host = "127.0.0.1" if self.host in ("0.0.0.0", "") else self.host
+        return f"http://{host}:{self.port}"
+
+    @property
+    def set_names(self) -> list[str]:
+        return [p.name for p in self.set_paths]
+
+    def stop(self) -> None:
+        """Stop the worker thread and the server."""
+        if self._stopped:
+            return
+        self._stopped = True
+        self._pool.shutdown(wait=True, cancel_futures=True)
+        self.server.stop()
+
+    def wait_idle(self, timeout: float = 30.0) -> bool:
+        """Block until no stage runs or waits (for tests and scripts); False on timeout."""
+        return self._idle.wait(timeout)
+
+    def _submit(self, key: str, fn: Callable[[], None]) -> None:
+        """Run ``fn`` on the worker; a newer job with the same key replaces a waiting one."""
+        with self._lock:
+            if self._stopped:
+                return
+            self._pending[key] = fn
+            self._pending.move_to_end(key)
+            self._idle.clear()
+            if self._running:
+                return
+            self._running = True
+        self._pool.submit(self._drain)
+
+    def _drain(self) -> None:
+        while True:
+            with self._lock:
+                if not self._pending or self._stopped:
+                    self._running = False
+                    self._pending.clear()
+                    self._idle.set()
+                    return
+                key, fn = self._pending.popitem(last=False)
+            self._status(f"computing: {key} ...")
+            try:
+                fn()
+                self.last_error = None
+                self._status("ready")
+            except Exception as exc:  # shown in the page; the viewer keeps running
+                log.exception("viewer stage %s failed", key)
+                self.last_error = f"{key}: {exc}"
+                self._status(f"**error** in {key}: {exc}")
+
+    def _status(self, text: str) -> None:
+        try:
+            self.gui_status.content = f"<small>{text}</small>"
+        except Exception:  # noqa: BLE001 - server already stopped
+            pass
+
+    # ---------------------------------------------------------------- GUI
+    def _build_gui(self) -> None:
+        gui = self.server.gui
+        with gui.add_folder("Result set"):
+            self.gui_set = gui.add_dropdown("set", self.set_names, initial_value=self.set_names[0])
+            self.gui_status = gui.add_markdown("<small>loading ...</small>")
+        with gui.add_folder("Display", expand_by_default=False):
+            self.gui_color = gui.add_dropdown("cloud colour", ("segment", "real"), initial_value="segment")
+            self.gui_legend = gui.add_markdown(self._legend())
+            self.gui_show = {
+                "cloud": gui.add_checkbox("cloud", True),
+                "part": gui.add_checkbox("part mesh", True),
+                "coarse": gui.add_checkbox("coarse path", True),
+                "fine": gui.add_checkbox("fine path", True),
+                "truth": gui.add_checkbox("truth seam", True),
+                "poses": gui.add_checkbox("torch poses", True),
+            }
+            self.gui_error_color = gui.add_checkbox("colour paths by error", True)
+        with gui.add_folder("Coarse stage"):
+            self.gui_ratio = gui.add_slider("depth ratio", 0.50, 0.99, 0.01, 0.92,
+                                            hint="seam points: depth >= ratio x h_max (paper: 0.92)")
+            self.gui_smooth = gui.add_slider("spline smoothing m", 0.0, 1.0, 0.001, 0.0,
+                                             hint="0 = the paper's m = 1/(1 + h^3/6)")
+        with gui.add_folder("Torch"):
+            self.gui_work = gui.add_slider("work angle (deg)", -45.0, 45.0, 1.0, 0.0)
+            self.gui_travel = gui.add_slider("travel angle (deg)", -30.0, 30.0, 1.0, 10.0,
+                                             hint="positive = push")
+            self.gui_pose_src = gui.add_dropdown("poses from", ("fine", "coarse"), initial_value="fine")
+        with gui.add_folder("Export job"):
+            self.gui_export = {}
+            for fmt in available_formats():
+                b = gui.add_button(f"Export {fmt}", hint=f"download the {fmt} job file ({EXPORT_FORMATS[fmt]})")
+                b.on_click(self._make_export_cb(fmt))
+                self.gui_export[fmt] = b
+        with gui.add_folder("Station"):
+            self.gui_station = gui.add_markdown("<small>click a torch frame</small>")
+        with gui.add_folder("Accuracy and timing"):
+            self.gui_table = gui.add_markdown("")
+
+        def job(key: str, fn: Callable[[], None]) -> Callable[[object], None]:
+            def cb(_event: object) -> None:
+                if not self._quiet:
+                    self._submit(key, fn)
+
+            return cb
+
+        self.gui_set.on_update(job("load", lambda: self._load(self.gui_set.value)))
+        self.gui_color.on_update(lambda _e: self._recolor_cloud())
+        for key, box in self.gui_show.items():
+            box.on_update(lambda _e, k=key: self._set_visible(k))
+        self.gui_error_color.on_update(lambda _e: self._draw_paths())
+        self.gui_ratio.on_update(job("coarse", self._rerun_coarse))
+        self.gui_smooth.on_update(job("coarse", self._rerun_coarse))
+        self.gui_work.on_update(job("poses", self._rerun_poses))
+        self.gui_travel.on_update(job("poses", self._rerun_poses))
+        self.gui_pose_src.on_update(job("poses", self._rerun_poses))
+
+    @staticmethod
+    def _legend() -> str:
+        def chip(c: tuple[int, int, int]) -> str:
+            return f"<span style='color:rgb{c}'>&#9632;</span>"
+
+        seg = " ".join(f"{chip(SEGMENT_COLORS[k])} {LABEL_NAMES[k]}" for k in SEGMENT_COLORS)
+        err = (f"{chip((40, 190, 60))} 0 {chip((255, 210, 0))} {ERROR_TARGET_MM:.2f} "
+               f"{chip((255, 30, 30))} &ge;{ERROR_RED_MM:.2f} mm")
+        paths = " ".join(f"{chip(c)} {k}" for k, c in PATH_COLORS.items())
+        return f"<small>{seg}<br>paths: {paths}<br>error: {err}</small>"
+
+    def _make_export_cb(self, fmt: str) -> Callable:
+        def cb(event: viser.GuiEvent) -> None:
+            try:
+                name, data = self.export_bytes(fmt)
+            except Exception as exc:  # reported in the page
+                log.exception("export %s failed", fmt)
+                self._status(f"**export {fmt} failed**: {exc}")
+                return
+            if event.client is not None:
+                event.client.send_file_download(name, data, save_immediately=True)
+            self._status(f"exported {name} ({len(data)} bytes)")
+
+        return cb
+
+    # -------------------------------------------------------------- loading
+    def _load(self, name: str) -> None:
+        t0 = time.perf_counter()
+        path = next(p for p in self.set_paths if p.name == name)
+        res = load_result_set(path)
+        with self._lock:
+            self.result = res
+            self.coarse = res.coarse
+            self.labels = res.labels.copy()
+            self._cloud_idx = decimate(res.labels, self.max_points)
+            self.selected_pose = None
+        self.timings_s = {"load": time.perf_counter() - t0}
+        cfg = res.config
+        # the sliders show this set's parameters without re-running anything
+        with self.server.atomic():
+            for handle, value in (
+                (self.gui_ratio, cfg.seam.depth_ratio),
+                (self.gui_smooth, cfg.path.smoothing or 0.0),
+                (self.gui_work, res.poses.params.get("work_angle_deg", cfg.pose.work_angle_deg)
+                 if res.poses is not None else cfg.pose.work_angle_deg),
+                (self.gui_travel, res.poses.params.get("travel_angle_deg", cfg.pose.travel_angle_deg)
+                 if res.poses is not None else cfg.pose.travel_angle_deg),
+            ):
+                self._set_quietly(handle, float(value))
+            self.gui_pose_src.options = ("fine", "coarse") if res.fine is not None else ("coarse",)
+            self._set_quietly(self.gui_pose_src, "fine" if res.fine is not None else "coarse")
+        self._draw_static()
+        self._draw_cloud()
+        self._draw_paths()
+        if res.poses is not None:
+            self.poses = res.poses
+            self.pose_path = res.fine if res.fine is not None else res.coarse
+        else:
+            self._compute_poses()
+        self._draw_poses()
+        self._frame_camera()
+        self._update_table()
+        self._show_station(None)
+        log.info("viewer: loaded %s in %.2f s", name, self.timings_s["load"])
+
+    def _set_quietly(self, handle: object, value: object) -> None:
+        """Set a GUI value without re-running stages (callbacks check ``_quiet``)."""
+        self._quiet = True
+        try:
+            handle.value = value  # type: ignore[attr-defined]
+        finally:
+            self._quiet = False
+
+    # ------------------------------------------------------------- drawing
+    def _draw_static(self) -> None:
+        res = self.result
+        assert res is not None
+        scene = self.server.scene
+        if res.mesh is not None:
+            v, f = res.mesh
+            scene.add_mesh_simple("/part", v.astype(np.float32), f.astype(np.uint32), color=(185, 185, 195),
+                                  opacity=0.35, side="double", visible=self.gui_show["part"].value)
+        else:
+            scene.remove_by_name("/part")
+        lo = np.percentile(res.points_base, 1, axis=0)
+        hi = np.percentile(res.points_base, 99, axis=0)
+        c = (lo + hi) / 2
+        size = float(max(hi[0] - lo[0], hi[1] - lo[1]) * 1.4)
+        scene.add_grid("/grid", width=size, height=size, cell_size=10.0, section_size=50.0,
+                       position=(float(c[0]), float(c[1]), float(lo[2]) - 1.0), fade_distance=5000.0,
+                       shadow_opacity=0.0)
+
+    def _draw_cloud(self) -> None:
+        res = self.result
+        assert res is not None
+        pts = res.points_base[self._cloud_idx].astype(np.float32)
+        self.cloud_handle = self.server.scene.add_point_cloud(
+            "/cloud", pts, self._cloud_colors(), point_size=self.point_size_mm, precision="float32",
+            point_shape="square", visible=self.gui_show["cloud"].value,
+        )
+
+    def _cloud_colors(self) -> np.ndarray:
+        res = self.result
+        assert res is not None and self.labels is not None
+        if self.gui_color.value == "real":
+            return (np.clip(res.colors[self._cloud_idx], 0, 1) * 255).astype(np.uint8)
+        return segment_colors(self.labels[self._cloud_idx])
+
+    def _recolor_cloud(self) -> None:
+        with self._lock:
+            if self.result is not None:
+                self.cloud_handle.colors = self._cloud_colors()
+
+    def _path_errors(self, path: SeamPath | None) -> np.ndarray | None:
+        res = self.result
+        if path is None or res is None or res.truth is None or len(path) == 0:
+            return None
+        return np.linalg.norm(station_deviation(path, res.truth), axis=1)
+
+    def _draw_path(self, key: str, path: SeamPath | None) -> None:
+        scene = self.server.scene
+        if path is None or len(path) < 2:
+            scene.remove_by_name(f"/paths/{key}")
+            scene.remove_by_name(f"/errors/{key}")
+            return
+        pts = path.points_base.astype(np.float32)
+        err = self._path_errors(path) if key != "truth" else None
+        visible = self.gui_show[key].value
+        if err is not None and self.gui_error_color.value:
+            col = error_colors(err)
+            colors = np.stack([col[:-1], col[1:]], axis=1)
+        else:
+            colors = np.array(PATH_COLORS[key], np.uint8)
+        scene.add_line_segments(f"/paths/{key}", _segments(pts), colors,
+                                thickness=2.0 if key == "truth" else 4.0, thickness_units="screen", visible=visible)
+        if err is not None:
+            scene.add_point_cloud(f"/errors/{key}", pts, error_colors(err), point_size=1.2, precision="float32",
+                                  point_shape="circle", visible=visible and self.gui_error_color.value)
+        else:
+            scene.remove_by_name(f"/errors/{key}")
+
+    def _draw_paths(self) -> None:
+        with self._lock:
+            res = self.result
+            if res is None:
+                return
+            self._draw_path("truth", res.truth)
+            self._draw_path("coarse", self.coarse)
+            self._draw_path("fine", res.fine)
+
+    def _draw_poses(self) -> None:
+        poses = self.poses
+        if poses is None or len(poses) == 0:
+            self.server.scene.remove_by_name("/poses")
+            return
+        q = Rotation.from_matrix(poses.T_base_tcp[:, :3, :3]).as_quat(scalar_first=True)
+        self.poses_handle = self.server.scene.add_batched_axes(
+            "/poses", q.astype(np.float32), poses.T_base_tcp[:, :3, 3].astype(np.float32),
+            axes_length=6.0, axes_radius=0.25, visible=self.gui_show["poses"].value,
+        )
+        self.poses_handle.on_click(self._on_pose_click)
+        if self.selected_pose is not None and self.selected_pose < len(poses):
+            self.select_pose(self.selected_pose)
+
+    def _set_visible(self, key: str) -> None:
+        on = self.gui_show[key].value
+        names = {"cloud": ["/cloud"], "part": ["/part"], "poses": ["/poses", "/selected"],
+                 "coarse": ["/paths/coarse", "/errors/coarse"], "fine": ["/paths/fine", "/errors/fine"],
+                 "truth": ["/paths/truth"]}[key]
+        for n in names:
+            h = self.server.scene.get_handle_by_name(n)
+            if h is not None:
+                h.visible = on and (not n.startswith("/errors") or self.gui_error_color.value)
+
+    def _frame_camera(self) -> None:
+        res = self.result
+        assert res is not None
+        pts = res.mesh[0] if res.mesh is not None else res.points_base
+        lo, hi = np.percentile(pts, 1, axis=0), np.percentile(pts, 99, axis=0)
+        c = (lo + hi) / 2
+        ext = float(np.linalg.norm(hi - lo))
+        # seen from the front (-Y) and above; the target sits right of the part's
+        # centre so the part stays clear of the control panel on the right
+        c = c + np.array([0.18 * ext, 0.0, 0.0])
+        eye = c + ext * np.array([0.1, -0.95, 0.85])
+        cam = self.server.initial_camera
+        cam.look_at = tuple(map(float, c))
+        cam.position = tuple(map(float, eye))
+        cam.up = (0.0, 0.0, 1.0)
+        cam.near = 1.0
+        cam.far = 20.0 * max(ext, 100.0)
+        for client in self.server.get_clients().values():
+            client.camera.look_at = cam.look_at
+            client.camera.position = cam.position
+        self.camera_target = c
+
+    # ------------------------------------------------------- re-running stages
+    def _rerun_coarse(self) -> None:
+        res = self.result
+        if res is None:
+            return
+        t0 = time.perf_counter()
+        smooth = float(self.gui_smooth.value)
+        path, labels = recompute_coarse(
+            points_base=res.points_base, labels=res.labels, plane=res.plane, config=res.config,
+            depth_ratio=float(self.gui_ratio.value), smoothing=smooth if smooth > 0 else None,
+        )
+        with self._lock:
+            self.coarse, self.labels = path, labels
+        self.timings_s["coarse re-run"] = time.perf_counter() - t0
+        self._recolor_cloud()
+        self._draw_paths()
+        if self.gui_pose_src.value == "coarse":
+            self._rerun_poses()
+        self._update_table()
+
+    def _compute_poses(self) -> None:
+        res = self.result
+        assert res is not None
+        src = res.fine if (self.gui_pose_src.value == "fine" and res.fine is not None) else self.coarse
+        assert src is not None
+        t0 = time.perf_counter()
+        poses = compute_poses(path=src, config=res.config, work_angle_deg=float(self.gui_work.value),
+                              travel_angle_deg=float(self.gui_travel.value))
+        with self._lock:
+            self.poses, self.pose_path = poses, src
+        self.timings_s["poses"] = time.perf_counter() - t0
+
+    def _rerun_poses(self) -> None:
+        if self.result is None:
+            return
+        self._compute_poses()
+        self._draw_poses()
+        self._update_table()
+
+    # ----------------------------------------------------------- interaction
+    def export_bytes(self, fmt: str) -> tuple[str, bytes]:
+        """The job file for the poses on screen (current sliders).
+
+        Args:
+            fmt: A format of :data:`web_viewer.stages.EXPORT_FORMATS`.
+
+        Returns:
+            ``(file_name, content)``.
+        """
+        with self._lock:
+            res, poses = self.result, self.poses
+        if res is None or poses is None:
+            raise ValueError("no torch poses to export")
+        name = res.config.export.program_name or "SEAM"
+        return export_job(poses=poses, fmt=fmt, config=res.config, name=f"{name}_{res.name}"[:24])
+
+    def _on_pose_click(self, event: viser.SceneNodePointerEvent) -> None:
+        if event.instance_index is not None:
+            self.select_pose(int(event.instance_index))
+
+    def select_pose(self, index: int) -> str:
+        """Highlight torch pose ``index`` and show its pose and error; returns the text shown."""
+        with self._lock:
+            poses, path, res = self.poses, self.pose_path, self.result
+        if poses is None or res is None or not 0 <= index < len(poses):
+            raise IndexError(f"no torch pose {index}")
+        self.selected_pose = index
+        T = poses.T_base_tcp[index]
+        rot = Rotation.from_matrix(T[:3, :3])
+        q = rot.as_quat(scalar_first=True)
+        abc = rot.as_euler("ZYX", degrees=True)
+        st = int(poses.station[index])
+        motion = {0: "approach", 1: "weld", 2: "retract"}.get(int(poses.motion[index]), "?")
+        lines = [
+            f"**pose {index}** ({motion}, station {st if st >= 0 else '-'}, "
+            f"s = {_fmt(poses.s_mm[index], 1)} mm, arc {'on' if poses.arc_on[index] else 'off'})",
+            "",
+            "| | |", "|---|---|",
+            f"| XYZ mm | {_fmt(list(T[:3, 3]))} |",
+            f"| q wxyz | {_fmt(list(q), 5)} |",
+            f"| KUKA A,B,C deg | {_fmt(list(abc), 2)} |",
+            f"| speed mm/s | {_fmt(poses.speed_mm_s[index], 1)} |",
+        ]
+        if st >= 0 and path is not None and res.truth is not None and st < len(path):
+            sub = SeamPath(path.points_base[st:st + 1], path.tangents_base[st:st + 1], path.arc_length_mm[st:st + 1],
+                           path.normals_base[st:st + 1], path.confidence[st:st + 1])
+            dev = station_deviation(sub, res.truth)[0]
+            lines.append(f"| error XYZ mm ({path.source}) | {_fmt(list(dev))} |")
+            lines.append(f"| error 3D mm | {_fmt(float(np.linalg.norm(dev)))} |")
+        text = "\n".join(lines)
+        self._show_station(text)
+        self.server.scene.add_frame("/selected", axes_length=12.0, axes_radius=0.6, origin_radius=1.2,
+                                    wxyz=q, position=T[:3, 3], visible=self.gui_show["poses"].value)
+        return text
+
+    def _show_station(self, text: str | None) -> None:
+        self.gui_station.content = text if text else "<small>click a torch frame</small>"
+        if text is None:
+            self.server.scene.remove_by_name("/selected")
+
+    def _update_table(self) -> None:
+        res = self.result
+        if res is None:
+            return
+        acc = dict(res.report.get("accuracy", {}))
+        if res.truth is not None and self.coarse is not None:
+            acc["coarse (viewer)"] = accuracy(self.coarse, res.truth)
+        rows = ["| path | RMSE x y z | max x y z | RMSE 3D | cover |", "|---|---|---|---|---|"]
+        for key, a in acc.items():
+            if isinstance(a, dict):
+                rows.append(f"| {key} | {_fmt(a.get('rmse_mm'), 2)} | {_fmt(a.get('max_mm'), 2)} | "
+                            f"{_fmt(a.get('rmse_3d_mm'), 3)} | {_fmt(a.get('completeness'), 3)} |")
+        tim = {**res.report.get("timings_s", {}), **{f"viewer {k}": v for k, v in self.timings_s.items()}}
+        trows = ["| stage | ms |", "|---|---|"] + [
+            f"| {k} | {_fmt(1000.0 * v, 1)} |" for k, v in tim.items() if isinstance(v, (int, float))
+        ]
+        counts = res.report.get("counts", {})
+        crow = ", ".join(f"{k} {v}" for k, v in counts.items()) if counts else ""
+        warn = "<br>".join(f"&#9888; {w}" for w in res.report.get("warnings", []))
+        n_cloud = len(self._cloud_idx)
+        note = (f"<small>{res.name}: {res.report.get('workpiece', '?')}, cloud {len(res.points_base)} points"
+                f"{f' (showing {n_cloud})' if n_cloud < len(res.points_base) else ''}; {crow}</small>")
+        self.gui_table.content = "\n".join([note, "", *rows, "", *trows, "", f"<small>{warn}</small>" if warn else ""])
