@@ -139,6 +139,53 @@ def demo(
     _run_guarded(_do)
 
 
+@app.command(
+    help=(
+        "Compute torch poses from a results folder's seam path and write robot job files.\n\n"
+        "Reads fine_path.csv (else coarse_path.csv) and config.json from RESULTS_DIR, writes "
+        "RESULTS_DIR/poses.json and RESULTS_DIR/jobs/.\n\n"
+        "Example: globallocal export results/demo --format krl"
+    )
+)
+def export(
+    results_dir: Annotated[Path, typer.Argument(help="Results folder of `globallocal run`.")],
+    fmt: Annotated[
+        list[str], typer.Option("--format", "-f", help="krl | rapid | jbi | ls | urscript | csv | json (repeatable).")
+    ],
+    config: Annotated[
+        Path | None, typer.Option("--config", help="Config file (default: RESULTS_DIR/config.json if present).")
+    ] = None,
+    name: Annotated[str | None, typer.Option(help="Program name (default: export.program_name).")] = None,
+) -> None:
+    from pointcloud.pathio import read_path_csv
+    from pose.jobspec import FORMATS
+    from pose.step import poses_and_jobs
+
+    def _do() -> None:
+        if not results_dir.is_dir():
+            raise UserError(f"results folder {results_dir} does not exist")
+        bad = [f for f in fmt if f not in FORMATS]
+        if bad:
+            raise UserError(f"unknown format {bad[0]!r}; choose from {', '.join(FORMATS)}")
+        src = results_dir / "fine_path.csv"
+        if not src.is_file():
+            src = results_dir / "coarse_path.csv"
+        if not src.is_file():
+            raise UserError(f"{results_dir} has neither fine_path.csv nor coarse_path.csv")
+        cfg_file = config if config is not None else results_dir / "config.json"
+        cfg = PipelineConfig.load(cfg_file) if cfg_file.is_file() or config is not None else PipelineConfig()
+        path = read_path_csv(src)
+        exp = cfg.export.model_dump()
+        if name is not None:
+            exp["program_name"] = name
+        res = poses_and_jobs(path, pose=cfg.pose.model_dump(), export=exp, results_dir=results_dir, formats=fmt)
+        console.print(f"{len(res.poses)} poses from {src.name} ({len(path)} stations, {path.length_mm:.1f} mm) -> {res.poses_json}")
+        for f, files in res.jobs.items():
+            console.print(f"{f}: " + ", ".join(str(p) for p in files))
+
+    _run_guarded(_do)
+
+
 def main() -> None:
     app()
 

@@ -9,7 +9,7 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import BaseModel, ConfigDict, Field, field_validator
 
 
 class _Section(BaseModel):
@@ -85,24 +85,54 @@ class RefineConfig(_Section):
 
 
 class PoseConfig(_Section):
-    """Torch poses along the seam."""
+    """Torch poses along the seam (pose.torch; conventions in docs/conventions.md)."""
 
-    work_angle_deg: float = 0.0
-    travel_angle_deg: float = 10.0
-    standoff_mm: float = 15.0
-    approach_mm: float = 50.0
-    corner_blend_mm: float = 3.0
-    weave_amplitude_mm: float = 0.0
-    weave_frequency_hz: float = 0.0
+    work_angle_deg: float = Field(
+        0.0, ge=-60.0, le=60.0, description="tilt of the torch axis from the joint normal about the travel direction"
+    )
+    travel_angle_deg: float = Field(10.0, ge=-45.0, le=45.0, description="push (> 0) / pull (< 0) angle")
+    standoff_mm: float = Field(15.0, ge=0.0, description="TCP back from the seam point along the torch axis")
+    approach_mm: float = Field(50.0, ge=0.0, description="approach / retract height along the joint normal")
+    corner_blend_mm: float = Field(3.0, ge=0.0, description="orientation blend distance at corners")
+    weave_amplitude_mm: float = Field(0.0, ge=0.0, description="sinusoidal lateral weave amplitude (0 = none)")
+    weave_frequency_hz: float = Field(0.0, ge=0.0, description="weave frequency")
 
 
 class ExportConfig(_Section):
-    """Robot job export."""
+    """Robot job export (pose.export; formats in docs/job-formats.md)."""
 
-    formats: tuple[str, ...] = ()
-    speed_mm_s: float = 8.0
-    max_speed_mm_s: float = 250.0
+    formats: tuple[str, ...] = Field((), description="krl | rapid | jbi | ls | urscript | csv | json")
+    speed_mm_s: float = Field(8.0, gt=0.0, description="welding speed")
+    approach_speed_mm_s: float = Field(100.0, gt=0.0, description="approach / retract speed")
+    max_speed_mm_s: float = Field(250.0, gt=0.0, description="speeds above this are capped to it")
     program_name: str = "SEAM"
+    workspace_min_mm: tuple[float, float, float] = Field(
+        (-1500.0, -1500.0, -200.0), description="every TCP position must lie in this box (base frame)"
+    )
+    workspace_max_mm: tuple[float, float, float] = (1500.0, 1500.0, 1500.0)
+    max_points: dict[str, int] = Field(
+        default_factory=dict, description="per-format points per (sub-)program, e.g. {'urscript': 2000}"
+    )
+    max_name: dict[str, int] = Field(default_factory=dict, description="per-format longest program name, e.g. {'jbi': 32}")
+    blend_mm: float = Field(1.0, ge=0.0, description="corner blending of weld moves")
+    tool: int = Field(1, ge=0, description="tool number (KRL TOOL_DATA, JBI TOOL, LS UT)")
+    arc_output: int = Field(1, ge=0, description="digital output of the generic arc on/off (KRL $OUT, UR)")
+    arc_schedule: int = Field(1, ge=1, description="weld schedule / condition file (LS Arc Start[n], JBI ASF#(n))")
+    rapid_seamdata: str = "seam1"
+    rapid_welddata: str = "weld1"
+    tool_tcp_mm: tuple[float, float, float] = Field((0.0, 0.0, 0.0), description="TCP of the RAPID tooldata (placeholder)")
+    joint_speed_pct: float = Field(20.0, gt=0.0, le=100.0, description="joint move to the approach point, percent")
+    comment: str = "globallocal weld path"
+
+    @field_validator("formats")
+    @classmethod
+    def _known_formats(cls, v: tuple[str, ...]) -> tuple[str, ...]:
+        from pose.jobspec import FORMATS
+
+        bad = [f for f in v if f not in FORMATS]
+        if bad:
+            raise ValueError(f"unknown job formats {bad}; choose from {', '.join(FORMATS)}")
+        return v
 
 
 class PipelineConfig(_Section):

@@ -1,0 +1,207 @@
+"""Seam-path CSV files (``coarse_path.csv``, ``fine_path.csv``; docs/results-format.md).
+
+Columns, one row per station, base frame, mm::
+
+    s_mm,x_mm,y_mm,z_mm,tx,ty,tz,nx,ny,nz,confidence[,top_width_mm,depth_mm,angle_deg,gap_mm,misalignment_mm]
+
+The groove columns are written when ``SeamPath.groove`` holds them (fine path) and
+read back into ``SeamPath.groove``. Extra unknown columns are ignored on reading.
+Numbers are written with 6 decimals (1 nm; the path itself is far coarser).
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import math
+import os
+import tempfile
+from pathlib import Path
+from typing import IO
+
+import numpy as np
+
+from pointcloud.types import SeamPath
+
+__all__ = ["BASE_COLUMNS", "GROOVE_COLUMNS", "path_from_polyline", "read_path_csv", "write_path_csv"]
+
+BASE_COLUMNS = ("s_mm", "x_mm", "y_mm", "z_mm", "tx", "ty", "tz", "nx", "ny", "nz", "confidence")
+GROOVE_COLUMNS = ("top_width_mm", "depth_mm", "angle_deg", "gap_mm", "misalignment_mm")
+
+
+def _rows(path: SeamPath) -> tuple[list[str], np.ndarray]:
+    m = len(path)
+    cols = [
+        np.asarray(path.arc_length_mm, float).reshape(m, 1),
+        np.asarray(path.points_base, float).reshape(m, 3),
+        np.asarray(path.tangents_base, float).reshape(m, 3),
+        np.asarray(path.normals_base, float).reshape(m, 3),
+        np.asarray(path.confidence, float).reshape(m, 1),
+    ]
+    header = list(BASE_COLUMNS)
+    groove = [k for k in GROOVE_COLUMNS if k in (path.groove or {})]
+    for k in groove:
+        v = np.asarray(path.groove[k], float)
+        if v.shape != (m,):
+            raise ValueError(f"groove column {k!r} must have shape ({m},), got {v.shape}")
+        cols.append(v.reshape(m, 1))
+        header.append(k)
+    return header, np.concatenate(cols, axis=1)
+
+
+def write_path_csv(path: SeamPath, file: str | os.PathLike | IO[str]) -> None:
+    """Write a seam path as CSV.
+
+    Args:
+        path: The seam path (M stations).
+        file: A file name (written atomically: temporary sibling renamed into
+            place) or an open text stream.
+
+    Raises:
+        ValueError: the path's arrays do not have matching shapes.
+    """
+    m = len(path)
+    try:
+        header, data = _rows(path)
+    except ValueError:
+        raise
+    except Exception as exc:  # reshape errors
+        raise ValueError(f"seam path arrays do not match {m} stations: {exc}") from None
+    buf = io.StringIO()
+    w = csv.writer(buf, lineterminator="\n")
+    w.writerow(header)
+    for row in data:
+        w.writerow(["nan" if not math.isfinite(x) else f"{x:.6f}" for x in row])
+    text = buf.getvalue()
+    if hasattr(file, "write"):
+        file.write(text)  # type: ignore[union-attr]
+        return
+    target = Path(file)  # type: ignore[arg-type]
+    fd, tmp = tempfile.mkstemp(prefix=f".{target.name}.", suffix=".tmp", dir=target.parent)
+    try:
+        with os.fdopen(fd, "w", newline="") as fh:
+            fh.write(text)
+        os.replace(tmp, target)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+
+
+def read_path_csv(file: str | os.PathLike | IO[str], *, source: str | None = None) -> SeamPath:
+    """Read a seam-path CSV written by :func:`write_path_csv`.
+
+    Args:
+        file: File name or open text stream.
+        source: ``SeamPath.source``; default ``"fine"`` when groove columns are
+            present, else ``"coarse"``.
+
+    Returns:
+        The :class:`SeamPath` (tangents and normals re-normalised to unit length).
+
+    Raises:
+        ValueError: missing columns, non-numeric values, fewer than 2 rows, or
+            zero-length tangents / normals (the row is named).
+        FileNotFoundError: the file does not exist.
+    """
+    if hasattr(file, "read"):
+        text = file.read()  # type: ignore[union-attr]
+        name = getattr(file, "name", "<stream>")
+    else:
+        name = str(file)
+        text = Path(file).read_text()  # type: ignore[arg-type]
+    reader = csv.reader(io.StringIO(text))
+    try:
+        header = [h.strip() for h in next(reader)]
+    except StopIteration:
+        raise ValueError(f"{name}: empty path file") from None
+    missing = [c for c in BASE_COLUMNS if c not in header]
+    if missing:
+        raise ValueError(f"{name}: missing columns {missing}; got {header}")
+    rows = [r for r in reader if r and any(x.strip() for x in r)]
+    if len(rows) < 2:
+        raise ValueError(f"{name}: a path needs at least 2 rows, got {len(rows)}")
+    try:
+        data = np.array([[float(x) for x in r] for r in rows], dtype=np.float64)
+    except ValueError as exc:
+        raise ValueError(f"{name}: non-numeric value ({exc})") from None
+    if data.shape[1] != len(header):
+        raise ValueError(f"{name}: rows have {data.shape[1]} values, header has {len(header)} columns")
+    col = {h: data[:, i] for i, h in enumerate(header)}
+
+    def vec(*keys: str) -> np.ndarray:
+        return np.stack([col[k] for k in keys], axis=1)
+
+    t = vec("tx", "ty", "tz")
+    n = vec("nx", "ny", "nz")
+    for label, v in (("tangent", t), ("normal", n)):
+        norm = np.linalg.norm(v, axis=1)
+        bad = ~(norm > 1e-12)
+        if np.any(bad):
+            raise ValueError(f"{name}: zero or invalid {label} in data row {int(np.argmax(bad)) + 1}")
+        v /= norm[:, None]
+    groove = {k: col[k].copy() for k in GROOVE_COLUMNS if k in col}
+    if source is None:
+        source = "fine" if groove else "coarse"
+    return SeamPath(
+        points_base=vec("x_mm", "y_mm", "z_mm"),
+        tangents_base=t,
+        arc_length_mm=col["s_mm"].copy(),
+        normals_base=n,
+        confidence=col["confidence"].copy(),
+        source=source,
+        groove=groove,
+        info={"file": name},
+    )
+
+
+def path_from_polyline(
+    points_base: np.ndarray,
+    normals_base: np.ndarray,
+    *,
+    step_mm: float = 1.0,
+    source: str = "truth",
+) -> SeamPath:
+    """Resample a polyline at a fixed arc-length step into a :class:`SeamPath`.
+
+    Used to turn a ground-truth seam (e.g. ``Workpiece.seam_base`` with
+    ``joint_normal_base``) into a path. Points are linearly interpolated in arc
+    length (the last step may be shorter so the end point is kept); tangents are
+    central differences of the resampled points; normals are interpolated and
+    re-normalised.
+
+    Args:
+        points_base: (N, 3) polyline, base frame, mm, N >= 2.
+        normals_base: (3,) one normal for all points, or (N, 3) per point.
+        step_mm: Arc-length step, mm, > 0.
+        source: ``SeamPath.source``.
+    """
+    p = np.asarray(points_base, dtype=np.float64)
+    if p.ndim != 2 or p.shape[1] != 3 or len(p) < 2:
+        raise ValueError(f"polyline must be (N, 3) with N >= 2, got shape {p.shape}")
+    if not step_mm > 0:
+        raise ValueError(f"step_mm must be > 0, got {step_mm}")
+    nrm = np.asarray(normals_base, dtype=np.float64)
+    if nrm.shape == (3,):
+        nrm = np.broadcast_to(nrm, p.shape)
+    if nrm.shape != p.shape:
+        raise ValueError(f"normals must be (3,) or {p.shape}, got {nrm.shape}")
+    seg = np.linalg.norm(np.diff(p, axis=0), axis=1)
+    keep = np.concatenate([[True], seg > 0])
+    p, nrm = p[keep], nrm[keep]
+    s = np.concatenate([[0.0], np.cumsum(seg[seg > 0])])
+    if s[-1] <= 0:
+        raise ValueError("polyline has zero length")
+    si = np.arange(0.0, s[-1], step_mm)
+    if s[-1] - si[-1] > 1e-9 * max(1.0, s[-1]):
+        si = np.append(si, s[-1])
+    pts = np.stack([np.interp(si, s, p[:, k]) for k in range(3)], axis=1)
+    nn = np.stack([np.interp(si, s, nrm[:, k]) for k in range(3)], axis=1)
+    nn /= np.linalg.norm(nn, axis=1, keepdims=True)
+    t = np.gradient(pts, si, axis=0)
+    t /= np.linalg.norm(t, axis=1, keepdims=True)
+    # arc length of the resampled polyline itself (cuts corners by < step)
+    s_new = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(pts, axis=0), axis=1))])
+    return SeamPath(
+        points_base=pts, tangents_base=t, arc_length_mm=s_new, normals_base=nn,
+        confidence=np.ones(len(pts)), source=source, info={"step_mm": float(step_mm)},
+    )

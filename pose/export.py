@@ -1,0 +1,75 @@
+"""Robot job export: the one entry point :func:`export_job` (docs/job-formats.md).
+
+Formats: ``krl`` (KUKA), ``rapid`` (ABB), ``jbi`` (Yaskawa), ``ls`` (Fanuc),
+``urscript`` (Universal Robots), ``csv`` and ``json``. All validation happens
+before the first file is written; every file is written atomically (temporary
+sibling renamed into place).
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+import tempfile
+from pathlib import Path
+
+from pose.formats import WRITERS
+from pose.jobspec import FORMATS, ExportOptions, check_format, prepare_job
+from pose.types import TorchPoses
+
+log = logging.getLogger(__name__)
+
+__all__ = ["FORMATS", "ExportOptions", "export_job", "render_job", "write_text_atomic"]
+
+
+def write_text_atomic(path: str | os.PathLike, text: str) -> Path:
+    """Write ``text`` to ``path`` via a temporary sibling and ``os.replace``; returns the path."""
+    target = Path(path)
+    fd, tmp = tempfile.mkstemp(prefix=f".{target.name}.", suffix=".tmp", dir=target.parent)
+    try:
+        with os.fdopen(fd, "w", newline="\n", encoding="ascii" if target.suffix != ".json" else "utf-8") as fh:
+            fh.write(text)
+        os.replace(tmp, target)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+    return target
+
+
+def render_job(poses: TorchPoses, fmt: str, *, name: str = "SEAM", options: ExportOptions | None = None) -> dict[str, str]:
+    """File names and texts of a job, without writing (see :func:`export_job`)."""
+    check_format(fmt)
+    job = prepare_job(poses, fmt, name=name, options=options)
+    return WRITERS[fmt](job)
+
+
+def export_job(
+    poses: TorchPoses,
+    fmt: str,
+    out_dir: str | os.PathLike,
+    *,
+    name: str = "SEAM",
+    options: ExportOptions | None = None,
+) -> list[Path]:
+    """Write the robot job files of ``poses`` in one format.
+
+    Args:
+        poses: Torch poses (base frame, mm).
+        fmt: One of :data:`FORMATS` (``krl``, ``rapid``, ``jbi``, ``ls``, ``urscript``, ``csv``, ``json``).
+        out_dir: Folder to write to (created if missing).
+        name: Program name; sanitised and truncated to the controller's limit.
+        options: Limits and controller settings (:class:`ExportOptions`).
+
+    Returns:
+        The written files: the main program first, then sub-programs.
+
+    Raises:
+        ValueError: unknown format, bad options or poses, a pose outside the
+            workspace box (the message names the pose and station).
+    """
+    files = render_job(poses, fmt, name=name, options=options)
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    written = [write_text_atomic(out / fname, text) for fname, text in files.items()]
+    log.info("wrote %s job: %s", fmt, ", ".join(p.name for p in written))
+    return written

@@ -1,0 +1,80 @@
+"""Yaskawa INFORM job: ``NAME.JBI`` (and ``NAME_Pnn.JBI`` sub-jobs called with ``CALL JOB:``).
+
+- ``//POS`` with ``///NPOS C,0,0,0,0,0`` (C = the number of ``Cnnnnn`` lines),
+  ``///TOOL tool``, ``///POSTYPE BASE`` (robot base frame), ``///RECTAN``
+  (Cartesian), ``///RCONF 0,0,0,0,0,0,0,0`` (configuration left to the controller);
+  ``Cnnnnn=X,Y,Z,Rx,Ry,Rz`` in mm (3 decimals, the controller's 1 um) and
+  degrees (4 decimals, 0.0001 deg), Rx, Ry, Rz fixed-axis x-y-z angles
+  (``R = Rz(Rz) Ry(Ry) Rx(Rx)``, scipy ``as_euler('xyz')``).
+- ``//INST`` header (``///DATE``, ``///COMM``, ``///ATTR SC,RW``, ``///GROUP1 RB1``),
+  then ``NOP`` first and ``END`` last.
+- ``MOVJ C00000 VJ=joint_speed_pct`` to the approach point, ``MOVL Cnnnnn V=mm/s``
+  (speed units set to mm/s on the controller), ``PL=1`` on blended weld moves;
+  ``ARCON ASF#(n)`` / ``ARCOF AEF#(n)`` with the arc start / end condition file ``arc_schedule``.
+- Job names: upper case, at most 8 characters by default (``max_name``).
+"""
+
+from __future__ import annotations
+
+from pose.jobspec import PreparedJob, fnum, program_steps, truncate
+
+
+def _pos_section(job: PreparedJob, start: int, stop: int) -> list[str]:
+    n = stop - start
+    out = ["//POS", f"///NPOS {n},0,0,0,0,0"]
+    if n == 0:
+        return out
+    out += [f"///TOOL {job.options.tool}", "///POSTYPE BASE", "///RECTAN", "///RCONF 0,0,0,0,0,0,0,0"]
+    eul = job.rotation[start:stop].as_euler("xyz", degrees=True)
+    for j, k in enumerate(range(start, stop)):
+        x, y, z = (fnum(v, 3) for v in job.position_mm[k])
+        rx, ry, rz = (fnum(v, 4) for v in eul[j])
+        out.append(f"C{j:05d}={x},{y},{z},{rx},{ry},{rz}")
+    return out
+
+
+def _inst_header(job: PreparedJob, comment: str) -> list[str]:
+    return [
+        "//INST",
+        f"///DATE {job.timestamp:%Y/%m/%d %H:%M}",
+        f"///COMM {truncate(comment, job.spec.max_comment)}",
+        "///ATTR SC,RW",
+        "///GROUP1 RB1",
+        "NOP",
+    ]
+
+
+def _moves(job: PreparedJob, start: int, stop: int) -> list[str]:
+    o = job.options
+    stop_at = job.exact_stop()
+    out = []
+    for kind, k in program_steps(job, start, stop):
+        if kind == "arc_on":
+            out.append(f"ARCON ASF#({o.arc_schedule})")
+        elif kind == "arc_off":
+            out.append(f"ARCOF AEF#({o.arc_schedule})")
+        else:
+            c = f"C{k - start:05d}"
+            if k == 0:
+                out.append(f"MOVJ {c} VJ={fnum(o.joint_speed_pct, 2)}")
+            else:
+                pl = "" if stop_at[k] or o.blend_mm <= 0 else " PL=1"
+                out.append(f"MOVL {c} V={fnum(job.speed_mm_s[k], 1)}{pl}")
+    return out
+
+
+def _job(name: str, pos: list[str], inst: list[str]) -> str:
+    return "\n".join(["/JOB", f"//NAME {name}", *pos, *inst, "END", ""])
+
+
+def render(job: PreparedJob) -> dict[str, str]:
+    """``{NAME.JBI[, NAME_P01.JBI, ...]}``."""
+    if not job.part_names:
+        s, e = job.chunks[0]
+        return {f"{job.name}.JBI": _job(job.name, _pos_section(job, s, e), _inst_header(job, job.comment) + _moves(job, s, e))}
+    files = {}
+    calls = [f"CALL JOB:{p}" for p in job.part_names]
+    files[f"{job.name}.JBI"] = _job(job.name, _pos_section(job, 0, 0), _inst_header(job, job.comment) + calls)
+    for p, (s, e) in zip(job.part_names, job.chunks, strict=True):
+        files[f"{p}.JBI"] = _job(p, _pos_section(job, s, e), _inst_header(job, f"part of {job.name}") + _moves(job, s, e))
+    return files

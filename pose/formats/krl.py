@@ -1,0 +1,96 @@
+"""KUKA KRL: ``NAME.src`` + ``NAME.dat`` (and ``NAME_Pnn.src/.dat`` sub-programs).
+
+- Points are ``E6POS`` in the ``.dat`` (``DECL E6POS XPk={X ..,Y ..,Z ..,A ..,B ..,C ..,E1 0.0,..,E6 0.0}``),
+  mm and degrees, ``A, B, C`` = intrinsic Z-Y'-X'' Euler angles
+  (``R = Rz(A) Ry(B) Rx(C)``, scipy ``as_euler('ZYX')``); S and T are left out
+  (LIN ignores them; the PTP to the approach point keeps the current status).
+- ``$BASE = $NULLFRAME`` (poses are in the robot base / world frame) and
+  ``$TOOL = TOOL_DATA[tool]``.
+- Speed ``$VEL.CP`` in m/s, set whenever it changes. Weld moves are
+  ``LIN XPk C_DIS`` with ``$APO.CDIS = blend_mm``; arc start / end points and
+  approach / retract are exact stops.
+- Arc on/off, generic I/O variant: ``$OUT[arc_output]=TRUE`` / ``FALSE``
+  (an advance-run stop, so the robot stands at the start / end point).
+  Map the output to the power source's arc-on signal or replace the two lines
+  by ArcTech ``ARC_ON`` / ``ARC_OFF`` inline forms.
+"""
+
+from __future__ import annotations
+
+from pose.jobspec import PreparedJob, fnum, program_steps, truncate
+
+ND = 4  # decimals of positions and angles
+
+
+def _e6pos(job: PreparedJob, k: int) -> str:
+    x, y, z = job.position_mm[k]
+    a, b, c = job.rotation[k].as_euler("ZYX", degrees=True)
+    f = [fnum(v, ND) for v in (x, y, z, a, b, c)]
+    ext = ",".join(f"E{i} 0.0" for i in range(1, 7))
+    return f"DECL E6POS XP{k + 1}={{X {f[0]},Y {f[1]},Z {f[2]},A {f[3]},B {f[4]},C {f[5]},{ext}}}"
+
+
+def _motion_lines(job: PreparedJob, start: int, stop: int) -> list[str]:
+    lines: list[str] = []
+    stop_at = job.exact_stop()
+    vel = None
+    cmt = job.spec.max_comment
+    for kind, k in program_steps(job, start, stop):
+        if kind == "arc_on":
+            lines.append(f"$OUT[{job.options.arc_output}]=TRUE ; arc on")
+            continue
+        if kind == "arc_off":
+            lines.append(f"$OUT[{job.options.arc_output}]=FALSE ; arc off")
+            continue
+        v = fnum(job.speed_mm_s[k] / 1000.0, 6)
+        if v != vel:
+            lines.append(f"$VEL.CP={v} ; m/s")
+            vel = v
+        st = int(job.station[k])
+        note = truncate(f"station {st}" if st >= 0 else ("approach" if k == 0 else "retract"), cmt)
+        if k == 0:
+            lines.append(f"PTP XP{k + 1} ; {note}")
+        elif stop_at[k]:
+            lines.append(f"LIN XP{k + 1} ; {note}")
+        else:
+            lines.append(f"LIN XP{k + 1} C_DIS")
+    return lines
+
+
+def _src(name: str, body: list[str], header: list[str]) -> str:
+    out = ["&ACCESS RVP", "&REL 1", f"DEF {name}( )", *header, *body, "END", ""]
+    return "\n".join(out)
+
+
+def _dat(name: str, decls: list[str]) -> str:
+    return "\n".join(["&ACCESS RVP", "&REL 1", f"DEFDAT {name}", *decls, "ENDDAT", ""])
+
+
+def render(job: PreparedJob) -> dict[str, str]:
+    """KRL files of the job: ``{NAME.src, NAME.dat[, NAME_P01.src, NAME_P01.dat, ...]}``."""
+    o = job.options
+    init = [
+        f"; {job.comment}",
+        f"; generated {job.timestamp:%Y-%m-%d %H:%M:%S}, base frame mm/deg, A,B,C = Rz(A)Ry(B)Rx(C)",
+        ";FOLD INI",
+        "BAS(#INITMOV,0)",
+        ";ENDFOLD",
+        f"$TOOL=TOOL_DATA[{o.tool}]",
+        "$BASE=$NULLFRAME",
+        "$ADVANCE=3",
+        f"$APO.CDIS={fnum(o.blend_mm, 3)}",
+    ]
+    files: dict[str, str] = {}
+    if not job.part_names:
+        s, e = job.chunks[0]
+        files[f"{job.name}.src"] = _src(job.name, _motion_lines(job, s, e), init)
+        files[f"{job.name}.dat"] = _dat(job.name, [_e6pos(job, k) for k in range(s, e)])
+        return files
+    calls = [f"{p}( )" for p in job.part_names]
+    files[f"{job.name}.src"] = _src(job.name, calls, init)
+    files[f"{job.name}.dat"] = _dat(job.name, [])
+    for pname, (s, e) in zip(job.part_names, job.chunks, strict=True):
+        head = [f"; part of {job.name}: poses {s + 1}..{e}", f"$APO.CDIS={fnum(o.blend_mm, 3)}"]
+        files[f"{pname}.src"] = _src(pname, _motion_lines(job, s, e), head)
+        files[f"{pname}.dat"] = _dat(pname, [_e6pos(job, k) for k in range(s, e)])
+    return files

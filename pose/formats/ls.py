@@ -1,0 +1,95 @@
+"""Fanuc TP ASCII program: ``NAME.LS`` (and ``NAME_Pnn.LS`` sub-programs called with ``CALL``).
+
+- ``/PROG NAME``, ``/ATTR`` (``COMMENT`` <= 16 characters, ``LINE_COUNT`` = the
+  number of ``/MN`` lines, ``DEFAULT_GROUP = 1,*,*,*,*``), ``/MN`` with lines
+  numbered from 1, each ending in `` ;``, ``/POS`` and ``/END``.
+- ``/MN``: ``UFRAME_NUM=0`` (world = robot base), ``UTOOL_NUM=tool``,
+  ``J P[1] joint_speed_pct% FINE`` to the approach point, ``L P[k] v mm/sec FINE|CNT100``
+  (integer mm/s, at least 1), ``Arc Start[n]`` / ``Arc End[n]`` with the weld schedule ``arc_schedule``.
+- ``/POS``: ``P[k]{ GP1: UF : 0, UT : tool, CONFIG : 'N U T, 0, 0, 0', X = .. mm, ..., W, P, R deg };``
+  with W, P, R the fixed-axis x-y-z angles (``R = Rz(R) Ry(P) Rx(W)``, scipy
+  ``as_euler('xyz')``), 3 decimals.
+"""
+
+from __future__ import annotations
+
+from pose.jobspec import PreparedJob, fnum, program_steps, truncate
+
+
+def _attr(job: PreparedJob, comment: str, n_lines: int) -> list[str]:
+    d = f"DATE {job.timestamp:%y-%m-%d}  TIME {job.timestamp:%H:%M:%S}"
+    return [
+        "/ATTR",
+        "OWNER\t\t= MNEDITOR;",
+        f'COMMENT\t\t= "{truncate(comment, job.spec.max_comment)}";',
+        "PROG_SIZE\t= 0;",
+        f"CREATE\t\t= {d};",
+        f"MODIFIED\t= {d};",
+        "FILE_NAME\t= ;",
+        "VERSION\t\t= 0;",
+        f"LINE_COUNT\t= {n_lines};",
+        "MEMORY_SIZE\t= 0;",
+        "PROTECT\t\t= READ_WRITE;",
+        "TCD:  STACK_SIZE\t= 0,",
+        "      TASK_PRIORITY\t= 50,",
+        "      TIME_SLICE\t= 0,",
+        "      BUSY_LAMP_OFF\t= 0,",
+        "      ABORT_REQUEST\t= 0,",
+        "      PAUSE_REQUEST\t= 0;",
+        "DEFAULT_GROUP\t= 1,*,*,*,*;",
+        "CONTROL_CODE\t= 00000000 00000000;",
+    ]
+
+
+def _pos(job: PreparedJob, start: int, stop: int) -> list[str]:
+    out = []
+    eul = job.rotation[start:stop].as_euler("xyz", degrees=True)
+    for j, k in enumerate(range(start, stop)):
+        x, y, z = (f"{fnum(v, 3):>10}" for v in job.position_mm[k])
+        w, p, r = (f"{fnum(v, 3):>10}" for v in eul[j])
+        out += [
+            f"P[{k - start + 1}]{{",
+            "   GP1:",
+            f"\tUF : 0, UT : {job.options.tool},\t\tCONFIG : 'N U T, 0, 0, 0',",
+            f"\tX = {x}  mm,\tY = {y}  mm,\tZ = {z}  mm,",
+            f"\tW = {w} deg,\tP = {p} deg,\tR = {r} deg",
+            "};",
+        ]
+    return out
+
+
+def _moves(job: PreparedJob, start: int, stop: int) -> list[str]:
+    o = job.options
+    stop_at = job.exact_stop()
+    out = []
+    for kind, k in program_steps(job, start, stop):
+        if kind == "arc_on":
+            out.append(f"  Arc Start[{o.arc_schedule}]")
+        elif kind == "arc_off":
+            out.append(f"  Arc End[{o.arc_schedule}]")
+        elif k == 0:
+            out.append(f"J P[{k - start + 1}] {max(1, round(o.joint_speed_pct))}% FINE")
+        else:
+            term = "FINE" if stop_at[k] or o.blend_mm <= 0 else "CNT100"
+            v = max(1, round(float(job.speed_mm_s[k])))
+            out.append(f"L P[{k - start + 1}] {v}mm/sec {term}")
+    return out
+
+
+def _program(job: PreparedJob, name: str, comment: str, body: list[str], pos: list[str]) -> str:
+    mn = [f"{i:4d}:{line} ;" for i, line in enumerate(body, start=1)]
+    return "\n".join([f"/PROG  {name}", *_attr(job, comment, len(mn)), "/MN", *mn, "/POS", *pos, "/END", ""])
+
+
+def render(job: PreparedJob) -> dict[str, str]:
+    """``{NAME.LS[, NAME_P01.LS, ...]}``."""
+    head = ["  UFRAME_NUM=0", f"  UTOOL_NUM={job.options.tool}"]
+    if not job.part_names:
+        s, e = job.chunks[0]
+        return {f"{job.name}.LS": _program(job, job.name, job.comment, head + _moves(job, s, e), _pos(job, s, e))}
+    files = {}
+    calls = [f"  CALL {p}" for p in job.part_names]
+    files[f"{job.name}.LS"] = _program(job, job.name, job.comment, head + calls, [])
+    for p, (s, e) in zip(job.part_names, job.chunks, strict=True):
+        files[f"{p}.LS"] = _program(job, p, f"part of {job.name}", head + _moves(job, s, e), _pos(job, s, e))
+    return files

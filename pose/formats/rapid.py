@@ -1,0 +1,120 @@
+"""ABB RAPID: one module ``NAME.mod``.
+
+- ``PERS tooldata`` (TCP ``tool_tcp_mm``, a placeholder to replace by the taught
+  torch), ``PERS wobjdata`` equal to the robot base (``wobj0``), one ``CONST speeddata``
+  per distinct speed (``v_tcp`` mm/s), one ``CONST robtarget`` per pose:
+  ``[[x,y,z],[q1,q2,q3,q4],[0,0,0,0],[9E9,9E9,9E9,9E9,9E9,9E9]]`` with the
+  quaternion scalar first, mm, confdata zero and unused external axes 9E9
+  (``ConfL\\Off`` / ``ConfJ\\Off`` let the controller choose the configuration).
+- Entry routine ``NAME_MAIN``; long paths become ``PROC NAME_P01`` ... called in order.
+- Motion: ``MoveJ`` to the approach point, ``MoveL`` to the start, ``ArcLStart`` to
+  the point where the arc ignites, ``ArcL`` while welding, ``ArcLEnd`` at the end
+  (seamdata / welddata named by ``rapid_seamdata`` / ``rapid_welddata``; they must
+  exist on the controller, RobotWare Arc). While the arc is on the welding speed
+  is the welddata's ``weld_speed``; the speeddata is used with the arc off.
+- Zones: ``fine`` at stops; weld moves use the largest predefined ``z0, z1, z5,
+  z10, ...`` not exceeding ``blend_mm`` (``fine`` when ``blend_mm`` is below 0.3 mm).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from pose.jobspec import PreparedJob, fnum, program_steps, truncate, unique_speeds
+
+ND = 4  # position decimals
+NQ = 6  # quaternion decimals
+ZONES = ((0.3, "z0"), (1, "z1"), (5, "z5"), (10, "z10"), (15, "z15"), (20, "z20"), (30, "z30"), (40, "z40"), (50, "z50"))
+TOOL = "tGlTorch"
+WOBJ = "wGlBase"
+
+
+def _zone(blend_mm: float) -> str:
+    z = "fine"
+    for d, name in ZONES:
+        if blend_mm >= d:
+            z = name
+    return z
+
+
+def _sv(v: float) -> str:
+    return f"{round(float(v), 3):g}"
+
+
+def _speed_name(v: float) -> str:
+    return "vGl_" + _sv(v).replace(".", "_")
+
+
+def _quats(job: PreparedJob) -> np.ndarray:
+    q = job.rotation.as_quat(scalar_first=True)
+    # continuity of the sign (same rotation either way)
+    for i in range(1, len(q)):
+        if float(q[i] @ q[i - 1]) < 0:
+            q[i] = -q[i]
+    return q
+
+
+def _robtarget(job: PreparedJob, k: int, q: np.ndarray) -> str:
+    x, y, z = (fnum(v, ND) for v in job.position_mm[k])
+    qs = ",".join(fnum(v, NQ) for v in q[k])
+    ext = ",".join(["9E9"] * 6)
+    return f"  CONST robtarget pGl{k + 1}:=[[{x},{y},{z}],[{qs}],[0,0,0,0],[{ext}]];"
+
+
+def _moves(job: PreparedJob, start: int, stop: int) -> list[str]:
+    o = job.options
+    stop_at = job.exact_stop()
+    zone = _zone(o.blend_mm)
+    on_next = np.concatenate([job.arc_on_before[1:], [False]])  # arc ignites after reaching k
+    off_next = job.arc_off_before[1:]  # arc extinguished after reaching k
+    lines = []
+    tw = f"{TOOL}\\WObj:={WOBJ}"
+    sw = f"{o.rapid_seamdata}, {o.rapid_welddata}"
+    for kind, k in program_steps(job, start, stop):
+        if kind != "move":
+            continue  # arc on/off are part of ArcLStart / ArcLEnd
+        v = _speed_name(job.speed_mm_s[k])
+        z = "fine" if stop_at[k] else zone
+        p = f"pGl{k + 1}"
+        if on_next[k]:
+            lines.append(f"    ArcLStart {p}, {v}, {sw}, fine, {tw};")
+        elif job.arc_on[k] and off_next[k]:
+            lines.append(f"    ArcLEnd {p}, {v}, {sw}, fine, {tw};")
+        elif job.arc_on[k]:
+            lines.append(f"    ArcL {p}, {v}, {sw}, {z}, {tw};")
+        elif k == 0:
+            lines.append(f"    MoveJ {p}, {v}, fine, {tw};")
+        else:
+            lines.append(f"    MoveL {p}, {v}, {z}, {tw};")
+    return lines
+
+
+def render(job: PreparedJob) -> dict[str, str]:
+    """``{NAME.mod: text}``."""
+    o = job.options
+    q = _quats(job)
+    cmt = job.spec.max_comment
+    tcp = ",".join(fnum(v, 3) for v in o.tool_tcp_mm)
+    out = [
+        f"MODULE {job.name}",
+        f"  ! {truncate(job.comment, cmt - 4)}",
+        f"  ! {truncate(f'generated {job.timestamp:%Y-%m-%d %H:%M:%S}', cmt - 4)}",
+        "  ! robot base frame, mm, quaternions q1..q4 scalar first",
+        "  ! tGlTorch TCP is a placeholder: set it to the taught torch TCP",
+        f"  PERS tooldata {TOOL}:=[TRUE,[[{tcp}],[1,0,0,0]],[1.5,[0,0,100],[1,0,0,0],0,0,0]];",
+        f"  PERS wobjdata {WOBJ}:=[FALSE,TRUE,\"\",[[0,0,0],[1,0,0,0]],[[0,0,0],[1,0,0,0]]];",
+    ]
+    for v in sorted({_sv(v) for v in unique_speeds(job)}, key=float):
+        out.append(f"  CONST speeddata {_speed_name(float(v))}:=[{v},500,5000,1000];")
+    out += [_robtarget(job, k, q) for k in range(len(job))]
+    main = f"{job.name[: job.spec.max_name - 5]}_MAIN"
+    out += ["", f"  PROC {main}()", "    ConfJ\\Off;", "    ConfL\\Off;"]
+    if not job.part_names:
+        out += _moves(job, *job.chunks[0])
+        out += ["  ENDPROC"]
+    else:
+        out += [f"    {p};" for p in job.part_names] + ["  ENDPROC"]
+        for p, (s, e) in zip(job.part_names, job.chunks, strict=True):
+            out += ["", f"  PROC {p}()", *_moves(job, s, e), "  ENDPROC"]
+    out += ["ENDMODULE", ""]
+    return {f"{job.name}.mod": "\n".join(out)}

@@ -1,0 +1,76 @@
+"""Universal Robots URScript: ``NAME.script``, one program ``def NAME(): ... end``.
+
+- Poses ``p[x, y, z, rx, ry, rz]`` in metres and a rotation vector in radians
+  (axis * angle, scipy ``as_rotvec``), robot base frame, 7 decimals (0.1 um).
+- ``movej(p[...], a=1.4, v=1.05)`` (joint move with inverse kinematics) to the
+  approach point, then ``movel(p[...], a=1.2, v=m/s, r=m)``.
+- Blend radius ``r``: ``blend_mm`` on blended weld moves, capped at 0.39 x the
+  shorter of the two adjacent segments (strictly below 40 %), 0 at stops.
+- Arc on/off as ``set_standard_digital_out(arc_output, True/False)`` (0..7).
+- Long paths: ``def NAME_p01(): ... end`` functions defined inside the main
+  program and called in order.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from pose.jobspec import PreparedJob, fnum, program_steps, truncate
+
+BLEND_CAP = 0.39  # fraction of the shorter adjacent segment
+
+
+def blend_radii_m(job: PreparedJob) -> np.ndarray:
+    """(K,) blend radius of the move to each pose, metres."""
+    k = len(job)
+    p = job.position_mm
+    seg = np.linalg.norm(np.diff(p, axis=0), axis=1)  # seg[i] = |p[i+1] - p[i]|
+    seg_in = np.concatenate([[0.0], seg])
+    seg_out = np.concatenate([seg, [0.0]])
+    r = np.minimum(job.options.blend_mm, BLEND_CAP * np.minimum(seg_in, seg_out))
+    r[job.exact_stop()] = 0.0
+    r[0] = 0.0
+    return np.maximum(r, 0.0)[:k] / 1000.0
+
+
+def _pose(job: PreparedJob, k: int, rv: np.ndarray) -> str:
+    x, y, z = (fnum(v / 1000.0, 7) for v in job.position_mm[k])
+    a, b, c = (fnum(v, 7) for v in rv[k])
+    return f"p[{x}, {y}, {z}, {a}, {b}, {c}]"
+
+
+def _moves(job: PreparedJob, start: int, stop: int, rv: np.ndarray, r: np.ndarray, ind: str) -> list[str]:
+    out = []
+    dout = job.options.arc_output
+    for kind, k in program_steps(job, start, stop):
+        if kind == "arc_on":
+            out.append(f"{ind}set_standard_digital_out({dout}, True)  # arc on")
+        elif kind == "arc_off":
+            out.append(f"{ind}set_standard_digital_out({dout}, False)  # arc off")
+        elif k == 0:
+            out.append(f"{ind}movej({_pose(job, k, rv)}, a=1.4, v=1.05)")
+        else:
+            v = fnum(job.speed_mm_s[k] / 1000.0, 6)
+            out.append(f"{ind}movel({_pose(job, k, rv)}, a=1.2, v={v}, r={fnum(r[k], 7)})")
+    return out
+
+
+def render(job: PreparedJob) -> dict[str, str]:
+    """``{NAME.script: text}``."""
+    rv = job.rotation.as_rotvec()
+    r = blend_radii_m(job)
+    cmt = job.spec.max_comment
+    out = [
+        f"def {job.name}():",
+        f"  # {truncate(job.comment, cmt)}",
+        f"  # generated {job.timestamp:%Y-%m-%d %H:%M:%S}; base frame, metres, rotation vectors in rad",
+    ]
+    arc_off = f"  set_standard_digital_out({job.options.arc_output}, False)"
+    if not job.part_names:
+        out += [arc_off, *_moves(job, *job.chunks[0], rv, r, "  ")]
+    else:
+        for p, (s, e) in zip(job.part_names, job.chunks, strict=True):
+            out += [f"  def {p}():", *_moves(job, s, e, rv, r, "    "), "  end"]
+        out += [arc_off, *(f"  {p}()" for p in job.part_names)]
+    out += [arc_off, "end", ""]
+    return {f"{job.name}.script": "\n".join(out)}

@@ -1,0 +1,359 @@
+"""Shared pieces of the robot-job writers: options, per-format limits, checks, splitting.
+
+A :class:`PreparedJob` is a validated, speed-capped, split copy of
+:class:`~pose.types.TorchPoses` that the writers in :mod:`pose.formats` turn
+into text. Everything that can fail fails here, before any file is written.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import re
+from dataclasses import dataclass, field
+from datetime import datetime
+
+import numpy as np
+from scipy.spatial.transform import Rotation
+
+from pose.types import MOTION_APPROACH, MOTION_RETRACT, MOTION_WELD, TorchPoses
+
+log = logging.getLogger(__name__)
+
+__all__ = [
+    "FORMATS",
+    "FORMAT_SPECS",
+    "ExportOptions",
+    "FormatSpec",
+    "PreparedJob",
+    "check_export_options",
+    "check_format",
+    "check_torch_pose_arrays",
+    "fnum",
+    "part_name",
+    "prepare_job",
+    "program_steps",
+    "sanitize_name",
+    "truncate",
+    "unique_speeds",
+]
+
+MOTION_NAMES = {MOTION_APPROACH: "approach", MOTION_WELD: "weld", MOTION_RETRACT: "retract"}
+
+
+@dataclass(frozen=True)
+class FormatSpec:
+    """Controller limits of one job format.
+
+    Attributes:
+        name: Format key (``krl``, ``rapid``, ``jbi``, ``ls``, ``urscript``, ``csv``, ``json``).
+        description: Human-readable controller / file type.
+        extensions: File extensions written per (sub-)program.
+        max_points: Default motion points per (sub-)program (None = no split).
+        max_name: Longest program / routine name, characters.
+        max_comment: Longest comment, characters.
+        upper_names: Names are upper-cased.
+    """
+
+    name: str
+    description: str
+    extensions: tuple[str, ...]
+    max_points: int | None
+    max_name: int
+    max_comment: int
+    upper_names: bool = True
+
+
+FORMAT_SPECS: dict[str, FormatSpec] = {
+    "krl": FormatSpec("krl", "KUKA KRL (.src + .dat)", (".src", ".dat"), 1000, 24, 60),
+    "rapid": FormatSpec("rapid", "ABB RAPID module (.mod)", (".mod",), 1000, 32, 80),
+    "jbi": FormatSpec("jbi", "Yaskawa INFORM job (.JBI)", (".JBI",), 999, 8, 32),
+    "ls": FormatSpec("ls", "Fanuc TP ASCII (.LS)", (".LS",), 1000, 36, 16),
+    "urscript": FormatSpec("urscript", "Universal Robots URScript (.script)", (".script",), 1000, 32, 80, False),
+    "csv": FormatSpec("csv", "CSV table (.csv)", (".csv",), None, 64, 200, False),
+    "json": FormatSpec("json", "JSON job (.json, pose/job.schema.json)", (".json",), None, 64, 200, False),
+}
+FORMATS = tuple(FORMAT_SPECS)
+
+
+@dataclass(frozen=True)
+class ExportOptions:
+    """Limits and controller settings of an export (mm, mm/s, seconds).
+
+    Attributes:
+        max_speed_mm_s: Speeds above this are capped to it (logged).
+        workspace_min_mm, workspace_max_mm: (3,) axis-aligned box in the base
+            frame that every TCP position must lie in; outside is a ``ValueError``
+            naming the pose and station (never clamped).
+        max_points: Motion points per (sub-)program; None = the format's default.
+        max_name: Longest program name; None = the format's default.
+        blend_mm: Corner blending of weld moves (KRL ``$APO.CDIS``, RAPID zone,
+            UR blend radius before capping; JBI ``PL=1`` and LS ``CNT100`` when > 0).
+        tool: Tool number (KRL ``TOOL_DATA[n]``, JBI ``///TOOL``, LS ``UT``).
+        arc_output: Digital output of the generic arc on/off variant (KRL
+            ``$OUT[n]``, URScript ``set_standard_digital_out(n, ...)``, 0..7 on UR).
+        arc_schedule: Weld schedule / condition file (LS ``Arc Start[n]``, JBI ``ASF#(n)`` / ``AEF#(n)``).
+        rapid_seamdata, rapid_welddata: Names of the ArcWare data on the ABB controller.
+        tool_tcp_mm: (3,) TCP of the declared RAPID tooldata in the flange frame
+            (placeholder; set it to the taught torch TCP).
+        joint_speed_pct: Speed of the joint move to the approach point, percent.
+        comment: Comment put in every file (truncated to the controller's limit).
+        timestamp: Date written into files (``YYYY-MM-DD HH:MM:SS``); None = now.
+    """
+
+    max_speed_mm_s: float = 250.0
+    workspace_min_mm: tuple[float, float, float] = (-1500.0, -1500.0, -200.0)
+    workspace_max_mm: tuple[float, float, float] = (1500.0, 1500.0, 1500.0)
+    max_points: int | None = None
+    max_name: int | None = None
+    blend_mm: float = 1.0
+    tool: int = 1
+    arc_output: int = 1
+    arc_schedule: int = 1
+    rapid_seamdata: str = "seam1"
+    rapid_welddata: str = "weld1"
+    tool_tcp_mm: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    joint_speed_pct: float = 20.0
+    comment: str = "globallocal weld path"
+    timestamp: str | None = None
+
+
+def check_format(fmt: str) -> str:
+    """The format key, or ``ValueError`` listing the known ones."""
+    if fmt not in FORMAT_SPECS:
+        raise ValueError(f"unknown job format {fmt!r}; choose one of {', '.join(FORMATS)}")
+    return fmt
+
+
+def check_export_options(opt: ExportOptions) -> ExportOptions:
+    """Raise ``ValueError`` naming the first bad option and its value."""
+    if not (math.isfinite(opt.max_speed_mm_s) and opt.max_speed_mm_s > 0):
+        raise ValueError(f"max_speed_mm_s must be > 0, got {opt.max_speed_mm_s}")
+    lo, hi = np.asarray(opt.workspace_min_mm, float), np.asarray(opt.workspace_max_mm, float)
+    if lo.shape != (3,) or hi.shape != (3,) or not np.all(np.isfinite(lo)) or not np.all(np.isfinite(hi)):
+        raise ValueError(f"workspace box must be two finite (3,) corners, got {opt.workspace_min_mm}, {opt.workspace_max_mm}")
+    if np.any(hi <= lo):
+        raise ValueError(f"workspace_max_mm must exceed workspace_min_mm on every axis, got {lo.tolist()} .. {hi.tolist()}")
+    if opt.max_points is not None and opt.max_points < 2:
+        raise ValueError(f"max_points must be >= 2, got {opt.max_points}")
+    if opt.max_name is not None and opt.max_name < 4:
+        raise ValueError(f"max_name must be >= 4, got {opt.max_name}")
+    if not (math.isfinite(opt.blend_mm) and opt.blend_mm >= 0):
+        raise ValueError(f"blend_mm must be >= 0, got {opt.blend_mm}")
+    if opt.tool < 0 or opt.arc_output < 0 or opt.arc_schedule < 1:
+        raise ValueError(
+            f"tool and arc_output must be >= 0 and arc_schedule >= 1, got {opt.tool}, {opt.arc_output}, {opt.arc_schedule}"
+        )
+    if not 0 < opt.joint_speed_pct <= 100:
+        raise ValueError(f"joint_speed_pct must be within (0, 100], got {opt.joint_speed_pct}")
+    for k in ("rapid_seamdata", "rapid_welddata"):
+        v = getattr(opt, k)
+        if not re.fullmatch(r"[A-Za-z][A-Za-z0-9_]{0,31}", v):
+            raise ValueError(f"{k} must be a RAPID identifier (letter first, <= 32 chars), got {v!r}")
+    if opt.timestamp is not None:
+        try:
+            datetime.strptime(opt.timestamp, "%Y-%m-%d %H:%M:%S")
+        except ValueError:
+            raise ValueError(f"timestamp must be 'YYYY-MM-DD HH:MM:SS', got {opt.timestamp!r}") from None
+    return opt
+
+
+def check_torch_pose_arrays(poses: TorchPoses) -> None:
+    """Raise ``ValueError`` unless ``poses`` has consistent shapes, finite values and proper rotations."""
+    T = np.asarray(poses.T_base_tcp)
+    if T.ndim != 3 or T.shape[1:] != (4, 4) or T.shape[0] < 2:
+        raise ValueError(f"T_base_tcp must be (K, 4, 4) with K >= 2, got shape {T.shape}")
+    k = T.shape[0]
+    for name in ("motion", "arc_on", "speed_mm_s", "station", "s_mm"):
+        a = np.asarray(getattr(poses, name))
+        if a.shape != (k,):
+            raise ValueError(f"TorchPoses.{name} must have shape ({k},), got {a.shape}")
+    if not np.all(np.isfinite(T)):
+        i = int(np.argmax(~np.isfinite(T).reshape(k, -1).all(axis=1)))
+        raise ValueError(f"pose {i} (station {int(poses.station[i])}) has non-finite values")
+    R = T[:, :3, :3]
+    err = np.abs(np.einsum("kji,kjl->kil", R, R) - np.eye(3)).reshape(k, -1).max(axis=1)
+    det = np.linalg.det(R)
+    bad = (err > 1e-6) | (det < 0)
+    if np.any(bad):
+        i = int(np.argmax(bad))
+        raise ValueError(f"pose {i} (station {int(poses.station[i])}) is not a proper rotation (|R^T R - I| = {err[i]:.2e}, det {det[i]:.3f})")
+    sp = np.asarray(poses.speed_mm_s, float)
+    if not np.all(np.isfinite(sp) & (sp > 0)):
+        i = int(np.argmax(~(np.isfinite(sp) & (sp > 0))))
+        raise ValueError(f"pose {i} (station {int(poses.station[i])}) has speed {sp[i]} mm/s; speeds must be > 0")
+    bad_m = ~np.isin(np.asarray(poses.motion), list(MOTION_NAMES))
+    if np.any(bad_m):
+        i = int(np.argmax(bad_m))
+        raise ValueError(f"pose {i} has unknown motion type {int(poses.motion[i])}")
+
+
+def sanitize_name(name: str, max_len: int, *, upper: bool = True) -> str:
+    """A controller-safe identifier: ``[A-Za-z][A-Za-z0-9_]*``, at most ``max_len`` characters."""
+    s = re.sub(r"[^A-Za-z0-9_]", "_", str(name).strip())
+    if not s or not s[0].isalpha():
+        s = "P" + s
+    s = s[:max_len]
+    return s.upper() if upper else s
+
+
+def part_name(base: str, index: int, max_len: int) -> str:
+    """Name of sub-program ``index`` (1-based): ``BASE_P01``, the base truncated to fit ``max_len``."""
+    suffix = f"_P{index:02d}"
+    return base[: max(1, max_len - len(suffix))] + suffix
+
+
+def truncate(text: str, max_len: int) -> str:
+    """One line of printable ASCII, at most ``max_len`` characters (quotes removed)."""
+    s = "".join(ch if 32 <= ord(ch) < 127 else " " for ch in str(text)).replace('"', "'")
+    return s[:max_len]
+
+
+def fnum(x: float, decimals: int) -> str:
+    """Fixed-point number without a negative zero."""
+    s = f"{float(x):.{decimals}f}"
+    if s.lstrip("-").strip("0.") == "":
+        s = s.lstrip("-")
+    return s
+
+
+@dataclass(frozen=True)
+class PreparedJob:
+    """A validated job ready for a writer.
+
+    Attributes:
+        fmt: Format key.
+        spec: The format's limits.
+        name: Main program name (sanitised, truncated).
+        part_names: Names of the sub-programs (empty when the job fits in one program).
+        chunks: Index ranges ``(start, stop)`` into the poses, one per program part.
+        position_mm: (K, 3) TCP positions, base frame, mm.
+        rotation: (K,) scipy ``Rotation`` of ``R_base_tcp``.
+        speed_mm_s: (K,) speeds after capping, mm/s.
+        motion: (K,) motion types; arc_on: (K,) bool; station: (K,) int; s_mm: (K,).
+        options: The export options.
+        comment: Comment truncated to the format's limit.
+        timestamp: ``datetime`` written into files.
+        params: ``TorchPoses.params``.
+    """
+
+    fmt: str
+    spec: FormatSpec
+    name: str
+    part_names: tuple[str, ...]
+    chunks: tuple[tuple[int, int], ...]
+    position_mm: np.ndarray
+    rotation: Rotation
+    speed_mm_s: np.ndarray
+    motion: np.ndarray
+    arc_on: np.ndarray
+    station: np.ndarray
+    s_mm: np.ndarray
+    options: ExportOptions
+    comment: str
+    timestamp: datetime
+    params: dict = field(default_factory=dict)
+
+    def __len__(self) -> int:
+        return int(self.position_mm.shape[0])
+
+    @property
+    def arc_on_before(self) -> np.ndarray:
+        """(K,) bool: the arc is switched on just before moving to pose k."""
+        prev = np.concatenate([[False], self.arc_on[:-1]])
+        return self.arc_on & ~prev
+
+    @property
+    def arc_off_before(self) -> np.ndarray:
+        """(K + 1,) bool: the arc is switched off just before moving to pose k (k = K: at the end)."""
+        prev = np.concatenate([[False], self.arc_on])
+        nxt = np.concatenate([self.arc_on, [False]])
+        return prev & ~nxt
+
+    def exact_stop(self) -> np.ndarray:
+        """(K,) bool: the robot stops exactly at pose k (approach, retract, arc start and end, last pose)."""
+        k = len(self)
+        stop = np.zeros(k, bool)
+        stop[self.motion != MOTION_WELD] = True
+        nxt_on = np.concatenate([self.arc_on_before[1:], [True]])
+        stop |= nxt_on  # arc switched on after reaching k (or the last pose)
+        stop |= self.arc_off_before[1:]  # arc switched off after reaching k
+        return stop
+
+
+def prepare_job(poses: TorchPoses, fmt: str, *, name: str, options: ExportOptions | None = None) -> PreparedJob:
+    """Validate, cap speeds, check the workspace and split into program parts.
+
+    Raises:
+        ValueError: unknown format, bad options, bad poses, or a TCP position
+            outside the workspace box (naming the pose index, station and position).
+    """
+    check_format(fmt)
+    opt = check_export_options(options or ExportOptions())
+    check_torch_pose_arrays(poses)
+    spec = FORMAT_SPECS[fmt]
+    T = np.asarray(poses.T_base_tcp, dtype=np.float64)
+    pos = T[:, :3, 3].copy()
+    lo, hi = np.asarray(opt.workspace_min_mm, float), np.asarray(opt.workspace_max_mm, float)
+    outside = np.any((pos < lo) | (pos > hi), axis=1)
+    if np.any(outside):
+        i = int(np.argmax(outside))
+        st = int(poses.station[i])
+        what = f"station {st}" if st >= 0 else MOTION_NAMES.get(int(poses.motion[i]), "pose")
+        raise ValueError(
+            f"pose {i} ({what}, {MOTION_NAMES.get(int(poses.motion[i]), '?')}) at "
+            f"{np.round(pos[i], 3).tolist()} mm is outside the workspace box {lo.tolist()} .. {hi.tolist()} mm "
+            f"({int(outside.sum())} poses outside)"
+        )
+    speed = np.asarray(poses.speed_mm_s, dtype=np.float64).copy()
+    fast = speed > opt.max_speed_mm_s
+    if np.any(fast):
+        log.warning("capped %d speeds (max %.1f mm/s) to max_speed_mm_s = %.1f mm/s", int(fast.sum()), speed.max(), opt.max_speed_mm_s)
+        speed[fast] = opt.max_speed_mm_s
+    max_name = opt.max_name or spec.max_name
+    prog = sanitize_name(name, max_name, upper=spec.upper_names)
+    k = T.shape[0]
+    limit = opt.max_points if opt.max_points is not None else spec.max_points
+    if limit is None or k <= limit:
+        chunks: tuple[tuple[int, int], ...] = ((0, k),)
+        parts: tuple[str, ...] = ()
+    else:
+        n = math.ceil(k / limit)
+        size = math.ceil(k / n)
+        chunks = tuple((i, min(k, i + size)) for i in range(0, k, size))
+        parts = tuple(part_name(prog, j + 1, max_name) for j in range(len(chunks)))
+        if len(set(parts)) != len(parts) or len(parts) > 99:
+            raise ValueError(f"{len(parts)} sub-programs do not fit the {fmt} limits; raise max_points (now {limit})")
+        log.info("%s job %s: %d poses split into %d sub-programs of <= %d", fmt, prog, k, len(parts), size)
+    if opt.timestamp is None:
+        ts = datetime.now().replace(microsecond=0)
+    else:
+        ts = datetime.strptime(opt.timestamp, "%Y-%m-%d %H:%M:%S")
+    return PreparedJob(
+        fmt=fmt, spec=spec, name=prog, part_names=parts, chunks=chunks, position_mm=pos,
+        rotation=Rotation.from_matrix(T[:, :3, :3]), speed_mm_s=speed,
+        motion=np.asarray(poses.motion).astype(np.int8), arc_on=np.asarray(poses.arc_on).astype(bool),
+        station=np.asarray(poses.station).astype(np.int64), s_mm=np.asarray(poses.s_mm, float),
+        options=opt, comment=truncate(opt.comment, spec.max_comment), timestamp=ts, params=dict(poses.params),
+    )
+
+
+def program_steps(job: PreparedJob, start: int, stop: int):  # noqa: ANN201
+    """Steps of one program part, in order: ``("arc_off", k)``, ``("arc_on", k)``, ``("move", k)``.
+
+    ``arc_on``/``arc_off`` with index ``k`` come just before the move to pose
+    ``k``; a final ``("arc_off", K)`` follows the last move when the arc is still on.
+    """
+    for k in range(start, stop):
+        if job.arc_off_before[k]:
+            yield "arc_off", k
+        if job.arc_on_before[k]:
+            yield "arc_on", k
+        yield "move", k
+    if stop == len(job) and job.arc_off_before[stop]:
+        yield "arc_off", stop
+
+
+def unique_speeds(job: PreparedJob) -> list[float]:
+    """Sorted distinct speeds of the job, mm/s."""
+    return sorted({float(v) for v in job.speed_mm_s})
