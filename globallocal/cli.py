@@ -108,6 +108,42 @@ def simulate(
     _run_guarded(_do)
 
 
+def _serve_viewer(results_dir: Path, *, host: str, port: int, max_points: int) -> None:
+    """Serve the browser viewer until Ctrl-C."""
+    import time
+
+    from web_viewer.app import ViewerApp
+
+    if host in ("0.0.0.0", "::", ""):
+        console.print(f"[yellow]warning:[/] the viewer listens on all interfaces ({host!r}): anyone on the network can open it")
+    viewer = ViewerApp(results_dir, host=host, port=port, max_points=max_points)
+    if port not in (0, viewer.port):
+        console.print(f"port {port} is busy: using {viewer.port}")
+    console.print(f"viewer: [bold]{viewer.url}[/]  ({len(viewer.set_names)} set(s); Ctrl-C to stop)")
+    try:
+        while True:
+            time.sleep(0.5)
+    except KeyboardInterrupt:
+        console.print("viewer stopped")
+    finally:
+        viewer.stop()
+
+
+@app.command(
+    help=(
+        "Inspect results in the browser: cloud, seam paths, torch poses, sliders, job export.\n\n"
+        "Example: globallocal view results/demo/results --port 8080"
+    )
+)
+def view(
+    results_dir: Annotated[Path, typer.Argument(help="A results folder or a batch results folder.")],
+    port: Annotated[int, typer.Option(help="Port (0 = any free port; a busy port moves to the next).")] = 8080,
+    host: Annotated[str, typer.Option(help="Interface to listen on (0.0.0.0 exposes it to the network).")] = "127.0.0.1",
+    max_points: Annotated[int, typer.Option(help="Cloud points sent to the browser (decimated above).")] = 300_000,
+) -> None:
+    _run_guarded(_serve_viewer, results_dir, host=host, port=port, max_points=max_points)
+
+
 @app.command(
     help=(
         "Simulate the default workpiece, run the pipeline on it and open the browser view.\n\n"

@@ -134,9 +134,7 @@ def read_path_csv(path: Path, *, source: str) -> SeamPath:
     try:
         from pointcloud import pathio  # the stage's own reader, once it exists
 
-        reader = getattr(pathio, "read_path_csv", None) or getattr(pathio, "read_path", None)
-        if reader is not None:
-            return reader(path)
+        return pathio.read_path_csv(path, source=source)
     except ImportError:
         pass
     header, data = _read_csv(Path(path))

@@ -1,0 +1,132 @@
+"""Batch runner: process pool, failure isolation, skip-complete, --force, atomic results."""
+
+from __future__ import annotations
+
+import csv
+import json
+import os
+import time
+import uuid
+from concurrent.futures import ThreadPoolExecutor
+from pathlib import Path
+
+import pytest
+
+from globallocal.batch import RESULT_REQUIRED_FILES, is_complete, run_batch, set_names, summary_table
+
+
+def fake_runner(capture_dir: Path, out_dir: Path, config, stage_progress) -> dict:  # noqa: ANN001
+    """Stand-in pipeline (module level so a spawned worker can import it)."""
+    marker = capture_dir / "BROKEN"
+    out_dir.mkdir(parents=True)
+    for stage in ("decode", "segment", "seam_points", "path"):
+        stage_progress(stage)
+        if marker.is_file() and stage == marker.read_text().strip():
+            (out_dir / "cloud.ply").write_text("half-written")
+            raise ValueError(f"no groove found in {capture_dir.name}")
+    report = {
+        "run_id": uuid.uuid4().hex,
+        "pid": os.getpid(),
+        "accuracy": {"coarse": {"rmse_mm": [0.1, 0.2, 0.3], "max_mm": [0.4, 0.5, 0.6], "rmse_3d_mm": 0.37,
+                                "completeness": 0.99}},
+        "timings_s": {"decode": 0.01, "segment": 0.002, "seam_points": 0.001, "path": 0.003},
+        "warnings": [],
+    }
+    for f in RESULT_REQUIRED_FILES:
+        (out_dir / f).write_text(json.dumps(report) if f == "report.json" else "x")
+    time.sleep(0.2)
+    return report
+
+
+def _captures(root: Path, n: int, broken: dict[int, str] | None = None) -> list[Path]:
+    dirs = []
+    for i in range(n):
+        d = root / f"set{i}"
+        d.mkdir(parents=True)
+        (d / "manifest.json").write_text("{}")
+        if broken and i in broken:
+            (d / "BROKEN").write_text(broken[i])
+        dirs.append(d)
+    return dirs
+
+
+def _leftovers(out: Path) -> list[str]:
+    return sorted(p.name for p in out.iterdir() if p.name.startswith("."))
+
+
+def test_process_pool_isolates_failures_and_writes_summary(tmp_path):
+    caps = _captures(tmp_path / "caps", 3, broken={1: "segment"})
+    out = tmp_path / "results"
+    summary = run_batch(caps, out=out, jobs=2, runner=fake_runner, show_progress=True)
+    status = {s.name: s.status for s in summary.sets}
+    assert status == {"set0": "ok", "set1": "failed", "set2": "ok"}
+    failed = summary.sets[1]
+    assert failed.reason == "ValueError: no groove found in set1"
+    assert "ValueError" in (failed.traceback or "")
+    # the failing set leaves nothing behind, the good ones are complete
+    assert not (out / "set1").exists()
+    assert is_complete(out / "set0") and is_complete(out / "set2")
+    assert _leftovers(out) == []
+    # the work ran in worker processes, not here
+    pids = {json.loads((out / n / "report.json").read_text())["pid"] for n in ("set0", "set2")}
+    assert os.getpid() not in pids
+    data = json.loads((out / "summary.json").read_text())
+    assert data["counts"] == {"ok": 2, "skipped": 0, "failed": 1, "total": 3}
+    rows = list(csv.DictReader((out / "summary.csv").open()))
+    assert [r["set"] for r in rows] == ["set0", "set1", "set2"]
+    assert float(rows[0]["coarse_rmse_y_mm"]) == pytest.approx(0.2)
+    assert float(rows[0]["t_path_s"]) == pytest.approx(0.003)
+    assert rows[1]["status"] == "failed" and "no groove" in rows[1]["reason"]
+    assert summary_table(summary).row_count == 3
+
+
+def test_rerun_skips_complete_sets_unless_forced(tmp_path):
+    caps = _captures(tmp_path / "caps", 2)
+    out = tmp_path / "results"
+    run_batch(caps, out=out, jobs=1, runner=fake_runner, show_progress=False)
+    ids = {n: json.loads((out / n / "report.json").read_text())["run_id"] for n in ("set0", "set1")}
+
+    again = run_batch(caps, out=out, jobs=1, runner=fake_runner, show_progress=False)
+    assert [s.status for s in again.sets] == ["skipped", "skipped"]
+    assert again.sets[0].accuracy["coarse"]["rmse_3d_mm"] == pytest.approx(0.37)  # read back from report.json
+    assert {n: json.loads((out / n / "report.json").read_text())["run_id"] for n in ids} == ids
+
+    # an incomplete folder (e.g. copied by hand, a file lost) is re-run
+    (out / "set1" / "coarse_path.csv").unlink()
+    partial = run_batch(caps, out=out, jobs=1, runner=fake_runner, show_progress=False)
+    assert [s.status for s in partial.sets] == ["skipped", "ok"]
+
+    forced = run_batch(caps, out=out, jobs=1, force=True, runner=fake_runner, show_progress=False)
+    assert [s.status for s in forced.sets] == ["ok", "ok"]
+    assert json.loads((out / "set0" / "report.json").read_text())["run_id"] != ids["set0"]
+    assert _leftovers(out) == []
+
+
+def test_failed_rerun_keeps_previous_complete_results(tmp_path):
+    caps = _captures(tmp_path / "caps", 1)
+    out = tmp_path / "results"
+    run_batch(caps, out=out, jobs=1, runner=fake_runner, show_progress=False)
+    before = (out / "set0" / "report.json").read_text()
+    (caps[0] / "BROKEN").write_text("path")  # fails late, after writing part of its folder
+    res = run_batch(caps, out=out, jobs=1, force=True, runner=fake_runner, show_progress=False)
+    assert res.sets[0].status == "failed"
+    assert (out / "set0" / "report.json").read_text() == before  # the old results survive untouched
+    assert _leftovers(out) == []
+
+
+def test_any_executor_and_bad_arguments(tmp_path):
+    caps = _captures(tmp_path / "caps", 2)
+    with ThreadPoolExecutor(max_workers=2) as ex:  # stands in for dask's client.get_executor()
+        res = run_batch(caps, out=tmp_path / "r", executor=ex, runner=fake_runner, show_progress=False)
+        assert [s.status for s in res.sets] == ["ok", "ok"]
+    with pytest.raises(ValueError, match="no capture sets"):
+        run_batch([], out=tmp_path / "r")
+    with pytest.raises(ValueError, match="--jobs"):
+        run_batch(caps, out=tmp_path / "r", jobs=0)
+    (tmp_path / "file").write_text("")
+    with pytest.raises(ValueError, match="not a directory"):
+        run_batch(caps, out=tmp_path / "file")
+
+
+def test_set_names_are_unique():
+    assert set_names([Path("/a/s1"), Path("/b/s1"), Path("/c/demo/capture")]) == ["s1", "s1-2", "demo"]
