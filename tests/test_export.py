@@ -1,0 +1,251 @@
+"""Robot job export: every format parsed back by tests/job_parsers.py, the convention test vector, limits."""
+
+from __future__ import annotations
+
+import json
+import logging
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+from scipy.spatial.transform import Rotation
+
+from pointcloud.pathio import path_from_polyline
+from pose.export import FORMATS, ExportOptions, export_job, render_job
+from pose.formats.jsonjob import load_schema
+from pose.jobspec import FORMAT_SPECS
+from pose.torch import torch_poses
+from pose.types import MOTION_APPROACH, MOTION_RETRACT, MOTION_WELD, TorchPoses
+from structured_light.workpieces import WORKPIECE_KINDS, make_workpiece
+
+sys.path.insert(0, str(Path(__file__).parent))
+from job_parsers import JobFormatError, parse_job  # noqa: E402
+
+TS = ExportOptions(timestamp="2025-03-04 05:06:07")
+POS_TOL_MM = 1e-3
+ROT_TOL_DEG = 1e-3
+
+
+def _options(**kw: object) -> ExportOptions:
+    return ExportOptions(**{"timestamp": "2025-03-04 05:06:07", **kw})
+
+
+_POSES: dict[str, TorchPoses] = {}
+
+
+def _workpiece_poses(kind: str) -> TorchPoses:
+    if kind not in _POSES:
+        wp = make_workpiece(kind, 4)
+        path = path_from_polyline(wp.seam_base, wp.joint_normal_base, step_mm=1.0)
+        _POSES[kind] = torch_poses(path, work_angle_deg=7.0, travel_angle_deg=-12.0, standoff_mm=15.0,
+                                   approach_mm=50.0, speed_mm_s=8.0, corner_blend_mm=3.0)
+    return _POSES[kind]
+
+
+def _parse(fmt: str, files: list[Path], **kw: object):  # noqa: ANN202
+    if fmt == "json":
+        kw.setdefault("schema", load_schema())
+    return parse_job(fmt, files, **kw)
+
+
+def _rot_err_deg(a: Rotation, b: Rotation) -> np.ndarray:
+    return np.degrees((a.inv() * b).magnitude())
+
+
+def _check_readback(fmt: str, poses: TorchPoses, parsed) -> None:  # noqa: ANN001
+    T = poses.T_base_tcp
+    assert len(parsed.position_mm) == len(poses), f"{fmt}: {len(parsed.position_mm)} poses read, {len(poses)} written"
+    dp = np.linalg.norm(parsed.position_mm - T[:, :3, 3], axis=1)
+    dr = _rot_err_deg(parsed.rotation, Rotation.from_matrix(T[:, :3, :3]))
+    assert dp.max() <= POS_TOL_MM, f"{fmt}: position error {dp.max():.6f} mm"
+    assert dr.max() <= ROT_TOL_DEG, f"{fmt}: rotation error {dr.max():.6f} deg"
+    assert np.array_equal(parsed.arc_on, poses.arc_on), f"{fmt}: arc on/off differs"
+    sp = parsed.speed_mm_s
+    known = np.isfinite(sp)  # joint moves have no TCP speed
+    assert known.sum() >= len(sp) - 1
+    tol = {"ls": 0.5, "jbi": 0.05}.get(fmt, 1e-3)
+    np.testing.assert_allclose(sp[known], poses.speed_mm_s[known], atol=tol)
+
+
+@pytest.mark.parametrize("kind", WORKPIECE_KINDS)
+@pytest.mark.parametrize("fmt", FORMATS)
+def test_every_format_reads_back_on_every_workpiece(kind, fmt, tmp_path):
+    poses = _workpiece_poses(kind)
+    files = export_job(poses, fmt, tmp_path, name="seam", options=TS)
+    assert files[0].stem == "SEAM" if FORMAT_SPECS[fmt].upper_names else files[0].stem == "seam"
+    assert not list(tmp_path.glob(".*.tmp"))  # atomic writes leave no temporaries
+    _check_readback(fmt, poses, _parse(fmt, files))
+
+
+@pytest.mark.parametrize("fmt", FORMATS)
+def test_long_paths_split_into_sub_programs(fmt, tmp_path):
+    poses = _workpiece_poses("zigzag")
+    files = export_job(poses, fmt, tmp_path, name="SEAM", options=_options(max_points=40))
+    parsed = _parse(fmt, files)
+    _check_readback(fmt, poses, parsed)
+    if FORMAT_SPECS[fmt].max_points is None:  # csv, json: one table
+        assert len(files) == 1
+        return
+    n_parts = int(np.ceil(len(poses) / 40))
+    assert parsed.programs[1:] == [f"SEAM_P{i:02d}" for i in range(1, n_parts + 1)]
+    if fmt in ("krl", "jbi", "ls"):
+        assert len(files) == (n_parts + 1) * len(FORMAT_SPECS[fmt].extensions)
+    # default limits do not split this path
+    assert len(_parse(fmt, export_job(poses, fmt, tmp_path / "one", options=TS)).programs) == 1
+
+
+def _test_vector_poses() -> TorchPoses:
+    R = (Rotation.from_euler("z", 30, degrees=True) * Rotation.from_euler("y", 180, degrees=True)).as_matrix()
+    pts = np.array([[800.0, -120.0, 400.0], [800.0, -120.0, 350.0], [830.0, -120.0, 350.0], [830.0, -120.0, 400.0]])
+    T = np.tile(np.eye(4), (4, 1, 1))
+    T[:, :3, :3] = R
+    T[:, :3, 3] = pts
+    return TorchPoses(
+        T_base_tcp=T, motion=np.array([MOTION_APPROACH, MOTION_WELD, MOTION_WELD, MOTION_RETRACT], np.int8),
+        arc_on=np.array([False, False, True, False]), speed_mm_s=np.array([100.0, 100.0, 8.0, 100.0]),
+        station=np.array([-1, 0, 1, -1]), s_mm=np.array([np.nan, 0.0, 30.0, np.nan]),
+    )
+
+
+def test_convention_test_vector(tmp_path):
+    """(800, -120, 350) mm, Rz(30) Ry(180): public convention tables, compared as rotations."""
+    R = Rotation.from_euler("z", 30, degrees=True) * Rotation.from_euler("y", 180, degrees=True)
+    kuka = Rotation.from_euler("ZYX", [-150.0, 0.0, 180.0], degrees=True)  # A, B, C
+    fanuc = Rotation.from_euler("xyz", [180.0, 0.0, -150.0], degrees=True)  # W, P, R / Rx, Ry, Rz
+    abb = Rotation.from_quat([0.0, -0.258819, 0.965926, 0.0], scalar_first=True)
+    ur = Rotation.from_rotvec([-0.8131, 3.0345, 0.0])
+    # tolerances = the precision the table is published with (ABB 6 decimals, UR 4 decimals in rad)
+    table_tol = {"kuka": 1e-9, "fanuc": 1e-9, "abb": 1e-4, "ur": 5e-3}
+    for name, ref in (("kuka", kuka), ("fanuc", fanuc), ("abb", abb), ("ur", ur)):
+        assert _rot_err_deg(ref, R) < table_tol[name], name
+    # C = 180 and C = -180 are the same rotation
+    assert _rot_err_deg(Rotation.from_euler("ZYX", [-150.0, 0.0, -180.0], degrees=True), kuka) < 1e-9
+    # the files: the raw numbers of the weld start pose, read with each format's own convention
+    poses = _test_vector_poses()
+    refs = {"krl": kuka, "ls": fanuc, "jbi": fanuc, "rapid": abb, "urscript": ur, "csv": abb, "json": abb}
+    tols = {"krl": "kuka", "ls": "fanuc", "jbi": "fanuc", "urscript": "ur"}
+    for fmt in FORMATS:
+        files = export_job(poses, fmt, tmp_path / fmt, options=TS)
+        parsed = _parse(fmt, files)
+        np.testing.assert_allclose(parsed.position_mm[1], [800.0, -120.0, 350.0], atol=1e-4)
+        raw = parsed.extra["raw"][1]
+        back = {
+            "krl": lambda r: Rotation.from_euler("ZYX", r, degrees=True),
+            "ls": lambda r: Rotation.from_euler("xyz", r, degrees=True),
+            "jbi": lambda r: Rotation.from_euler("xyz", r, degrees=True),
+            "urscript": lambda r: Rotation.from_rotvec(r),
+        }.get(fmt, lambda r: Rotation.from_quat(r, scalar_first=True))(raw)
+        assert _rot_err_deg(back, refs[fmt]) < max(table_tol[tols.get(fmt, "abb")], 1e-4), (fmt, raw)
+        assert _rot_err_deg(back, R) < ROT_TOL_DEG, (fmt, raw)
+        _check_readback(fmt, poses, parsed)
+    # the UR file states metres: 800 mm -> 0.8
+    assert "p[0.8000000, -0.1200000, 0.3500000" in (tmp_path / "urscript" / "SEAM.script").read_text()
+
+
+def test_workspace_violation_names_the_station(tmp_path):
+    poses = _workpiece_poses("straight")
+    box = _options(workspace_min_mm=(-1000.0, -1000.0, 0.0), workspace_max_mm=(0.0, 1000.0, 1000.0))
+    for fmt in ("krl", "json"):
+        with pytest.raises(ValueError, match=r"pose \d+ \(station \d+, weld\) at .* outside the workspace box"):
+            export_job(poses, fmt, tmp_path, options=box)
+    assert not list(tmp_path.iterdir())  # nothing written
+    high = _options(workspace_max_mm=(1500.0, 1500.0, 60.0))  # approach point above the box
+    with pytest.raises(ValueError, match=r"pose 0 \(approach, approach\)"):
+        render_job(poses, "ls", options=high)
+
+
+def test_speeds_capped_not_exceeded(tmp_path, caplog):
+    poses = _workpiece_poses("straight")
+    with caplog.at_level(logging.WARNING, logger="pose.jobspec"):
+        files = export_job(poses, "krl", tmp_path, options=_options(max_speed_mm_s=50.0))
+    assert "capped" in caplog.text
+    parsed = _parse("krl", files)
+    assert parsed.speed_mm_s.max() == pytest.approx(50.0)
+    assert np.all(parsed.speed_mm_s[poses.speed_mm_s < 50] == 8.0)
+
+
+def test_names_and_comments_truncated_to_controller_limits(tmp_path):
+    poses = _workpiece_poses("straight")
+    long = "a very-long program name for the robot"
+    opts = _options(comment="x" * 300, max_points=60)
+    for fmt in ("krl", "rapid", "jbi", "ls", "urscript"):
+        spec = FORMAT_SPECS[fmt]
+        files = export_job(poses, fmt, tmp_path / fmt, name=long, options=opts)
+        parsed = _parse(fmt, files)
+        for prog in parsed.programs:
+            assert len(prog) <= spec.max_name, (fmt, prog)
+        for f in files:
+            for line in f.read_text().splitlines():
+                if "xxxx" in line:
+                    assert line.count("x") <= spec.max_comment, (fmt, line)
+    files = export_job(poses, "jbi", tmp_path / "jbi", name=long, options=opts)
+    assert files[0].name == "A_VERY_L.JBI" and files[1].name == "A_VE_P01.JBI"
+    # a larger limit configured for newer pendants
+    files = export_job(poses, "jbi", tmp_path / "jbi32", name=long, options=_options(max_name=32))
+    assert files[0].stem == "A_VERY_LONG_PROGRAM_NAME_FOR_THE"
+    _parse("jbi", files, max_name=32)
+
+
+def test_parsers_reject_broken_files(tmp_path):
+    poses = _workpiece_poses("straight")
+    files = export_job(poses, "jbi", tmp_path / "jbi", options=TS)
+    text = files[0].read_text()
+    files[0].write_text(text.replace("///NPOS 143,", "///NPOS 142,"))
+    with pytest.raises(JobFormatError, match="NPOS"):
+        _parse("jbi", files)
+    files = export_job(poses, "ls", tmp_path / "ls", options=TS)
+    text = files[0].read_text()
+    files[0].write_text(text.replace("LINE_COUNT\t= ", "LINE_COUNT\t= 1"))
+    with pytest.raises(JobFormatError, match="LINE_COUNT"):
+        _parse("ls", files)
+    files = export_job(poses, "urscript", tmp_path / "ur", options=_options(blend_mm=5.0))
+    _parse("urscript", files)  # capped by the writer
+    text = files[0].read_text()
+    files[0].write_text(text.replace("r=0.0003900", "r=0.0005000", 1))
+    with pytest.raises(JobFormatError, match="40 %"):
+        _parse("urscript", files)
+
+
+def test_ur_blend_radius_below_40_percent_of_segments():
+    poses = _workpiece_poses("zigzag")
+    from pose.formats.urscript import blend_radii_m
+    from pose.jobspec import prepare_job
+
+    job = prepare_job(poses, "urscript", name="S", options=_options(blend_mm=10.0))
+    r = blend_radii_m(job)
+    seg = np.linalg.norm(np.diff(job.position_mm, axis=0), axis=1) / 1000.0
+    inner = np.arange(1, len(r) - 1)
+    assert np.all(r[inner] < 0.4 * np.minimum(seg[inner - 1], seg[inner]))
+    assert r[0] == r[-1] == 0.0 and r[1] == 0.0  # stops at approach, arc start, end
+
+
+def test_json_matches_published_schema():
+    import jsonschema
+
+    schema = load_schema()
+    jsonschema.Draft202012Validator.check_schema(schema)
+    text = render_job(_workpiece_poses("fillet"), "json", options=TS)["SEAM.json"]
+    doc = json.loads(text)
+    jsonschema.validate(doc, schema)
+    assert doc["units"]["length"] == "mm" and "wxyz" in doc["conventions"]["quaternion"]
+    assert doc["params"]["work_angle_deg"] == 7.0
+    # the schema file is package data
+    import tomllib
+
+    cfg = tomllib.loads((Path(__file__).parents[1] / "pyproject.toml").read_text())
+    assert "*.json" in cfg["tool"]["setuptools"]["package-data"]["*"]
+
+
+def test_bad_export_arguments():
+    poses = _workpiece_poses("straight")
+    with pytest.raises(ValueError, match="unknown job format 'gcode'"):
+        render_job(poses, "gcode")
+    with pytest.raises(ValueError, match="max_speed_mm_s must be > 0, got -1"):
+        render_job(poses, "krl", options=_options(max_speed_mm_s=-1.0))
+    bad = TorchPoses(
+        T_base_tcp=poses.T_base_tcp * 2.0, motion=poses.motion, arc_on=poses.arc_on, speed_mm_s=poses.speed_mm_s,
+        station=poses.station, s_mm=poses.s_mm,
+    )
+    with pytest.raises(ValueError, match="not a proper rotation"):
+        render_job(bad, "rapid")
