@@ -53,6 +53,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from pointcloud.types import SeamPath
+from pose.types import TorchPoses
 
 BACKING, FILL, CAP = "backing", "fill", "cap"
 
@@ -524,3 +525,80 @@ def bead_paths(plan: PassPlan, path: SeamPath) -> list[SeamPath]:
             )
         )
     return out
+
+
+def multipass_poses(
+    plan: PassPlan,
+    path: SeamPath,
+    *,
+    work_angle_deg: float = 0.0,
+    travel_angle_deg: float = 10.0,
+    standoff_mm: float = 15.0,
+    approach_mm: float = 50.0,
+    approach_speed_mm_s: float = 100.0,
+    corner_blend_mm: float = 3.0,
+) -> TorchPoses:
+    """Torch poses of every pass, in welding order, as one job.
+
+    Each bead gets its own approach, arc-on weld poses along its offset path, and
+    retract; its work angle is ``work_angle_deg`` plus the bead's tilt toward the
+    nearer wall, its speed the bead's planned travel speed (eq. 4).
+
+    Returns:
+        The concatenated :class:`TorchPoses`; ``params['bead_of_pose']`` gives the
+        bead index of every pose and ``params['beads']`` the bead parameters.
+    """
+    from pose.torch import torch_poses
+
+    parts = []
+    bead_of_pose = []
+    for bp in bead_paths(plan, path):
+        tp = torch_poses(
+            bp,
+            work_angle_deg=work_angle_deg + bp.info["work_tilt_deg"],
+            travel_angle_deg=travel_angle_deg,
+            standoff_mm=standoff_mm,
+            approach_mm=approach_mm,
+            speed_mm_s=bp.info["speed_mm_s"],
+            approach_speed_mm_s=approach_speed_mm_s,
+            corner_blend_mm=corner_blend_mm,
+        )
+        parts.append(tp)
+        bead_of_pose.append(np.full(len(tp), bp.info["bead"], np.int64))
+    beads = [
+        {
+            "bead": b.index, "layer": b.layer, "column": b.column, "kind": b.kind,
+            "work_tilt_deg": b.work_tilt_deg, "current_a": b.current_a, "speed_mm_s": b.speed_mm_s,
+        }
+        for b in plan.beads
+    ]
+    return TorchPoses(
+        T_base_tcp=np.concatenate([p.T_base_tcp for p in parts]),
+        motion=np.concatenate([p.motion for p in parts]),
+        arc_on=np.concatenate([p.arc_on for p in parts]),
+        speed_mm_s=np.concatenate([p.speed_mm_s for p in parts]),
+        station=np.concatenate([p.station for p in parts]),
+        s_mm=np.concatenate([p.s_mm for p in parts]),
+        params={**parts[0].params, "bead_of_pose": np.concatenate(bead_of_pose).tolist(), "beads": beads},
+    )
+
+
+def plan_to_dict(plan: PassPlan) -> dict:
+    """JSON-ready summary of a plan (per bead: kind, layer, column, tilt, current, speed, areas)."""
+    return {
+        "n_layers": plan.n_layers,
+        "beads_per_layer": plan.beads_per_layer(),
+        "info": plan.info,
+        "groove_area_mm2": {"median": float(np.median(plan.groove_area_mm2)),
+                            "min": float(plan.groove_area_mm2.min()), "max": float(plan.groove_area_mm2.max())},
+        "filled_area_mm2_median": float(np.median(filled_area(plan))),
+        "beads": [
+            {
+                "bead": b.index, "layer": b.layer, "column": b.column, "kind": b.kind,
+                "work_tilt_deg": b.work_tilt_deg, "current_a": round(b.current_a, 2),
+                "speed_mm_s": round(b.speed_mm_s, 3), "area_mm2_median": float(np.median(b.area_mm2)),
+                "offset_y_mm": b.offset_y_mm.tolist(), "offset_z_mm": b.offset_z_mm.tolist(),
+            }
+            for b in plan.beads
+        ],
+    }

@@ -133,3 +133,38 @@ def test_bead_paths_are_offset_in_the_seam_frame():
         lat = np.cross(wp.plate_normal_base, wp.seam_tangent_base[idx])
         assert np.allclose(np.einsum("ij,ij->i", rel, lat / np.linalg.norm(lat, axis=1, keepdims=True)),
                            b.offset_y_mm, atol=1e-9)
+
+
+@pytest.mark.parametrize("fmt", ["krl", "rapid", "jbi", "ls"])
+def test_multipass_job_for_the_thick_plate_parses(fmt, tmp_path):
+    import sys
+    from pathlib import Path
+
+    from scipy.spatial.transform import Rotation
+
+    from pointcloud.pathio import path_from_polyline
+    from pose.export import ExportOptions, export_job
+    from pose.multipass import multipass_poses
+
+    sys.path.insert(0, str(Path(__file__).parent))
+    from job_parsers import parse_job
+
+    wp = make_workpiece("thick", 1)
+    path = path_from_polyline(wp.seam_base, wp.joint_normal_base, step_mm=2.0)
+    idx = np.clip(np.searchsorted(np.linspace(0, 1, len(wp.seam_base)), np.linspace(0, 1, len(path))), 0,
+                  len(wp.seam_base) - 1)
+    groove = GrooveProfile(wp.groove["depth_mm"][idx], wp.groove["angle_deg"][idx], wp.groove["gap_mm"][idx],
+                           wp.groove["root_face_mm"][idx])
+    plan = plan_passes(groove)
+    poses = multipass_poses(plan, path)
+    files = export_job(poses, fmt, tmp_path, name="thick", options=ExportOptions(timestamp="2025-01-01 00:00:00"))
+    parsed = parse_job(fmt, files)
+    assert len(parsed.position_mm) == len(poses)
+    assert np.abs(parsed.position_mm - poses.T_base_tcp[:, :3, 3]).max() < 1e-3
+    dr = np.degrees((parsed.rotation.inv() * Rotation.from_matrix(poses.T_base_tcp[:, :3, :3])).magnitude())
+    assert dr.max() < 1e-3
+    # one arc-on stretch per bead, in planned order
+    starts = np.flatnonzero(parsed.arc_on & ~np.r_[False, parsed.arc_on[:-1]])
+    assert len(starts) == len(plan.beads)
+    bead_of_pose = np.asarray(poses.params["bead_of_pose"])
+    assert list(bead_of_pose[starts]) == [b.index for b in plan.beads]
