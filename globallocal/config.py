@@ -135,6 +135,30 @@ class ExportConfig(_Section):
         return v
 
 
+class PassesConfig(_Section):
+    """Multi-layer multi-pass planning (seed 004; pose.multipass.BeadProcess)."""
+
+    enabled: bool = False
+    wire_diameter_mm: float = 1.2
+    wire_feed_mm_s: float = 120.0
+    bead_area_mm2: float = 28.0
+    backing_area_mm2: float = 22.0
+    swing_mm: float = 9.0
+    cap_thickness_mm: float = 2.0
+    cap_reinforcement_mm: float = 2.0
+    cap_overlap_mm: float = 1.5
+    area_slope: float = 0.2396
+    area_intercept: float = -24.5285
+    edge_tilt_deg: float = 20.0
+    min_bead_area_mm2: float = 4.0
+    max_speed_mm_s: float = 25.0
+
+    def process(self):  # noqa: ANN201 - pose.multipass.BeadProcess
+        from pose.multipass import BeadProcess
+
+        return BeadProcess(**self.model_dump(exclude={"enabled"}))
+
+
 class PipelineConfig(_Section):
     """All sections."""
 
@@ -147,6 +171,7 @@ class PipelineConfig(_Section):
     refine: RefineConfig = RefineConfig()
     pose: PoseConfig = PoseConfig()
     export: ExportConfig = ExportConfig()
+    passes: PassesConfig = PassesConfig()
 
     def to_json(self) -> str:
         return self.model_dump_json(indent=2)

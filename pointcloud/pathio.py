@@ -2,7 +2,7 @@
 
 Columns, one row per station, base frame, mm::
 
-    s_mm,x_mm,y_mm,z_mm,tx,ty,tz,nx,ny,nz,confidence[,top_width_mm,depth_mm,angle_deg,gap_mm,misalignment_mm]
+    s_mm,x_mm,y_mm,z_mm,tx,ty,tz,nx,ny,nz,confidence[,top_width_mm,depth_mm,angle_deg,gap_mm,misalignment_mm,root_face_mm]
 
 The groove columns are written when ``SeamPath.groove`` holds them (fine path) and
 read back into ``SeamPath.groove``. Extra unknown columns are ignored on reading.
@@ -26,7 +26,7 @@ from pointcloud.types import SeamPath
 __all__ = ["BASE_COLUMNS", "GROOVE_COLUMNS", "path_from_polyline", "read_path_csv", "write_path_csv"]
 
 BASE_COLUMNS = ("s_mm", "x_mm", "y_mm", "z_mm", "tx", "ty", "tz", "nx", "ny", "nz", "confidence")
-GROOVE_COLUMNS = ("top_width_mm", "depth_mm", "angle_deg", "gap_mm", "misalignment_mm")
+GROOVE_COLUMNS = ("top_width_mm", "depth_mm", "angle_deg", "gap_mm", "misalignment_mm", "root_face_mm")
 
 
 def _rows(path: SeamPath) -> tuple[list[str], np.ndarray]:

@@ -47,8 +47,10 @@ groove as it changes instead of offsetting the root path by constants.
 
 from __future__ import annotations
 
+import json
 import math
 from dataclasses import dataclass, field
+from pathlib import Path
 
 import numpy as np
 
@@ -602,3 +604,40 @@ def plan_to_dict(plan: PassPlan) -> dict:
             for b in plan.beads
         ],
     }
+
+
+def passes_and_jobs(
+    path: SeamPath,
+    *,
+    process: BeadProcess,
+    pose: dict,
+    export: dict,
+    results_dir: str | Path,
+    formats: tuple[str, ...] | list[str] = (),
+) -> tuple[PassPlan, TorchPoses, dict[str, list[Path]]]:
+    """Plan the passes on a fine path and write ``passes.json`` and ``jobs/passes/*``.
+
+    Args:
+        path: Fine seam path with groove geometry.
+        process: Process parameters.
+        pose: ``PoseConfig`` mapping (work/travel angle, stand-off, approach...).
+        export: ``ExportConfig`` mapping (program name, limits).
+        results_dir: Results folder.
+        formats: Job formats to write (all passes in one job per format).
+
+    Returns:
+        The plan, the concatenated torch poses and the written job files per format.
+    """
+    from pose.export import export_job, write_text_atomic
+    from pose.step import export_options_from
+
+    out = Path(results_dir)
+    plan = plan_passes(groove_from_path(path), process)
+    kw = {k: float(pose[k]) for k in ("work_angle_deg", "travel_angle_deg", "standoff_mm", "approach_mm",
+                                      "corner_blend_mm") if k in pose}
+    poses = multipass_poses(plan, path, approach_speed_mm_s=float(export.get("approach_speed_mm_s", 100.0)), **kw)
+    name = str(export.get("program_name", "SEAM")) + "_MP"
+    opts = {f: export_options_from(export, f) for f in formats}
+    jobs = {f: export_job(poses, f, out / "jobs" / "passes", name=name, options=opts[f]) for f in formats}
+    write_text_atomic(out / "passes.json", json.dumps(plan_to_dict(plan), indent=1) + "\n")
+    return plan, poses, jobs

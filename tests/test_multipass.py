@@ -168,3 +168,33 @@ def test_multipass_job_for_the_thick_plate_parses(fmt, tmp_path):
     assert len(starts) == len(plan.beads)
     bead_of_pose = np.asarray(poses.params["bead_of_pose"])
     assert list(bead_of_pose[starts]) == [b.index for b in plan.beads]
+
+
+def test_plan_passes_cli_on_a_refined_results_folder(tmp_path):
+    import json
+
+    from typer.testing import CliRunner
+
+    from globallocal.cli import app
+    from pointcloud.pathio import path_from_polyline, write_path_csv
+
+    wp = make_workpiece("thick", 2)
+    base = path_from_polyline(wp.seam_base, wp.joint_normal_base, step_mm=2.0)
+    n = len(base)
+    groove = {k: np.full(n, float(np.median(wp.groove[k]))) for k in
+              ("top_width_mm", "depth_mm", "angle_deg", "gap_mm", "misalignment_mm", "root_face_mm")}
+    fine = SeamPath(base.points_base, base.tangents_base, base.arc_length_mm, base.normals_base, base.confidence,
+                    source="fine", groove=groove)
+    res = tmp_path / "res"
+    res.mkdir()
+    write_path_csv(fine, res / "fine_path.csv")
+    out = CliRunner().invoke(app, ["plan-passes", str(res), "--format", "krl", "--format", "jbi"])
+    assert out.exit_code == 0, out.output
+    plan = json.loads((res / "passes.json").read_text())
+    assert plan["n_layers"] >= 4 and plan["beads_per_layer"][0] == 1
+    assert list((res / "jobs" / "passes").glob("*.src")) and list((res / "jobs" / "passes").glob("*.JBI"))
+    # a coarse-only folder is refused with one clear line
+    res2 = tmp_path / "coarse"
+    res2.mkdir()
+    out = CliRunner().invoke(app, ["plan-passes", str(res2)])
+    assert out.exit_code != 0 and "fine_path.csv" in out.output and "Traceback" not in out.output
