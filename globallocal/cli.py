@@ -222,6 +222,58 @@ def export(
     _run_guarded(_do)
 
 
+@app.command(
+    "plan-passes",
+    help=(
+        "Plan multi-layer multi-pass beads from a refined results folder's groove geometry and write the jobs.\n\n"
+        "Reads fine_path.csv (with groove columns) and config.json; writes RESULTS_DIR/passes.json and "
+        "RESULTS_DIR/jobs/passes/.\n\n"
+        "Example: globallocal plan-passes results/thick --format krl --format rapid"
+    ),
+)
+def plan_passes_cmd(
+    results_dir: Annotated[Path, typer.Argument(help="Results folder of `globallocal run` (refined).")],
+    fmt: Annotated[
+        list[str] | None, typer.Option("--format", "-f", help="krl | rapid | jbi | ls | urscript | csv | json (repeatable).")
+    ] = None,
+    config: Annotated[Path | None, typer.Option("--config", help="Config file (default: RESULTS_DIR/config.json).")] = None,
+) -> None:
+    from rich.table import Table
+
+    from pointcloud.pathio import read_path_csv
+    from pose.jobspec import FORMATS
+    from pose.multipass import passes_and_jobs
+
+    def _do() -> None:
+        if not results_dir.is_dir():
+            raise UserError(f"results folder {results_dir} does not exist")
+        fmts = list(fmt or [])
+        bad = [f for f in fmts if f not in FORMATS]
+        if bad:
+            raise UserError(f"unknown format {bad[0]!r}; choose from {', '.join(FORMATS)}")
+        src = results_dir / "fine_path.csv"
+        if not src.is_file():
+            raise UserError(f"{results_dir} has no fine_path.csv: multi-pass planning needs the refined (line-laser) path")
+        cfg_file = config if config is not None else results_dir / "config.json"
+        cfg = PipelineConfig.load(cfg_file) if cfg_file.is_file() or config is not None else PipelineConfig()
+        plan, poses, jobs = passes_and_jobs(
+            read_path_csv(src), process=cfg.passes.process(), pose=cfg.pose.model_dump(),
+            export=cfg.export.model_dump(), results_dir=results_dir, formats=fmts,
+        )
+        table = Table(title=f"{len(plan.beads)} beads in {plan.n_layers} layers")
+        for col in ("bead", "layer", "kind", "tilt deg", "current A", "speed mm/s", "area mm2"):
+            table.add_column(col)
+        for b in plan.beads:
+            table.add_row(str(b.index), str(b.layer), b.kind, f"{b.work_tilt_deg:+.0f}", f"{b.current_a:.0f}",
+                          f"{b.speed_mm_s:.2f}", f"{float(b.area_mm2.mean()):.1f}")
+        console.print(table)
+        console.print(f"{len(poses)} poses -> {results_dir / 'passes.json'}")
+        for f, files in jobs.items():
+            console.print(f"{f}: " + ", ".join(str(p) for p in files))
+
+    _run_guarded(_do)
+
+
 def main() -> None:
     app()
 
