@@ -227,6 +227,15 @@ def _stripe_edges_subpixel(
 ) -> tuple[np.ndarray, np.ndarray]:
     """Refine integer codes by interpolating between located stripe edges.
 
+    Edges are numbered line by line (a line is an image row for ``axis=1``, an
+    image column for ``axis=0``), so the pixels between edge ``i`` and edge
+    ``i + 1`` of the same line form one interval on which the projector
+    coordinate is ``alpha_i + beta_i * s`` (``s`` the pixel position along the
+    line). A running maximum of edge numbers along each line tells every pixel
+    its interval; intervals whose edges are not one projector pixel apart or
+    more than ``max_span_px`` apart are not used. Pixels with one usable edge
+    only are extrapolated with the spacing of the two nearest edges on that side.
+
     Args:
         code: (H, W) int32 integer projector coordinate.
         ok: (H, W) bool pixels with a usable code.
@@ -242,31 +251,30 @@ def _stripe_edges_subpixel(
         not refined) and (H, W) bool refined mask.
     """
     H, W = code.shape
-    if axis == 0:
-        c2 = np.ascontiguousarray(code.T)
-        ok2 = np.ascontiguousarray(ok.T)
+    if axis == 1:
+        dC = code[:, 1:] - code[:, :-1]
+        pair = ok[:, 1:] & ok[:, :-1] & ((dC == 1) | (dC == -1))
+        line, s0 = np.nonzero(pair)  # sorted by row, then column
+        f0 = line * W + s0
+        f1 = f0 + 1
     else:
-        c2, ok2 = code, ok
-    h2, w2 = c2.shape
-    dC = c2[:, 1:] - c2[:, :-1]
-    pair = ok2[:, 1:] & ok2[:, :-1] & ((dC == 1) | (dC == -1))
-    rr, cc = np.nonzero(pair)  # edge between (rr, cc) and (rr, cc + 1), in row-major order
-    value = c2.astype(np.float32)
-    refined = np.zeros((h2, w2), bool)
-    if rr.size == 0:
-        out_v, out_r = value, refined
-        return (out_v.T.copy(), out_r.T.copy()) if axis == 0 else (out_v, out_r)
-    lo = np.minimum(c2[rr, cc], c2[rr, cc + 1])
+        dC = code[1:, :] - code[:-1, :]
+        pair = ok[1:, :] & ok[:-1, :] & ((dC == 1) | (dC == -1))
+        line, s0 = np.nonzero(pair.T)  # sorted by column, then row
+        f0 = s0 * W + line
+        f1 = f0 + W
+    del dC, pair
+    value = code.astype(np.float32)
+    refined = np.zeros((H, W), bool)
+    n_e = line.size
+    if n_e < 2:
+        return value, refined
+    cflat = code.reshape(-1)
+    c0 = cflat[f0]
+    lo = np.minimum(c0, cflat[f1])
     tbit = _transition_bit_table(size)[lo]
-    pos_a = np.asarray(pos, np.int64)[tbit]
-    # raw grey levels at both pixels (image coordinates)
-    if axis == 0:
-        v0, u0, v1, u1 = cc, rr, cc + 1, rr
-    else:
-        v0, u0, v1, u1 = rr, cc, rr, cc + 1
     flat = stack.reshape(stack.shape[0], -1)
-    f0 = v0 * W + u0
-    f1 = v1 * W + u1
+    pos_a = np.asarray(pos, np.int64)[tbit]
     a0 = flat[pos_a, f0].astype(np.float32)
     a1 = flat[pos_a, f1].astype(np.float32)
     if neg[0] >= 0:
@@ -278,64 +286,65 @@ def _stripe_edges_subpixel(
         a0 -= tf[f0]
         a1 -= tf[f1]
     den = a0 - a1
-    t = np.where(np.abs(den) > 0, a0 / np.where(den == 0, 1.0, den), 0.5)
+    den[den == 0] = 1.0
+    t = a0 / den
     np.clip(t, 0.0, 1.0, out=t)
-    e_pos = cc.astype(np.float32) + t  # edge position along the line, px
-    e_val = lo.astype(np.float32) + 0.5  # projector coordinate of the edge
-    n_e = rr.size
-    # previous edge (at or left of each pixel) and next edge (right of each pixel)
-    ids = np.arange(n_e, dtype=np.int32)
-    A = np.full(h2 * w2, -1, np.int32)
-    A[rr * w2 + cc + 1] = ids
-    prev = np.maximum.accumulate(A)
-    B = np.full(h2 * w2, n_e, np.int32)
-    B[rr * w2 + cc] = ids
-    nxt = np.minimum.accumulate(B[::-1])[::-1]
-    flat_ok = ok2.reshape(-1)
-    cand = flat_ok & (prev >= 0) & (nxt < n_e)
-    pix = np.flatnonzero(cand)
-    pl = prev[pix]
-    pn = nxt[pix]
-    prow = pix // w2
-    cpix = c2.reshape(-1)[pix].astype(np.float32)
-    vl = e_val[pl]
-    vn = e_val[pn]
-    okl = (rr[pl] == prow) & (np.abs(vl - cpix) == 0.5)
-    okn = (rr[pn] == prow) & (np.abs(vn - cpix) == 0.5)
-    xl = e_pos[pl]
-    xn = e_pos[pn]
-    span = xn - xl
-    good = okl & okn & (vl != vn) & (span > 0) & (span <= max_span_px)
-    vflat = value.reshape(-1)
-    rflat = refined.reshape(-1)
-    ucoord = (pix % w2).astype(np.float32)
-    g = good
-    vflat[pix[g]] = vl[g] + (ucoord[g] - xl[g]) * (vn[g] - vl[g]) / span[g]
-    rflat[pix[g]] = True
-    # one edge only (image border, next to an invalid region): extrapolate with
-    # the spacing of the two edges on that side
-    for side_ok, e_id, step in ((okl & ~good, pl, -1), (okn & ~good & ~okl, pn, 1)):
-        sel = np.flatnonzero(side_ok)
-        if sel.size == 0:
-            continue
-        e1 = e_id[sel]
-        e2 = e1 + step
-        inb = (e2 >= 0) & (e2 < n_e)
-        sel, e1, e2 = sel[inb], e1[inb], e2[inb]
-        ok2 = (rr[e2] == rr[e1]) & (np.abs(e_val[e2] - e_val[e1]) == 1.0)
-        sp = np.abs(e_pos[e2] - e_pos[e1])
-        ok2 &= (sp > 0) & (sp <= max_span_px)
-        sel, e1, e2, sp = sel[ok2], e1[ok2], e2[ok2], sp[ok2]
-        dist = np.abs(ucoord[sel] - e_pos[e1])
-        ok3 = dist <= 2.0 * sp
-        sel, e1, e2, sp, dist = sel[ok3], e1[ok3], e2[ok3], sp[ok3], dist[ok3]
-        direction = e_val[e1] - e_val[e2]  # projector coordinate change moving away from e2
-        ext = e_val[e1] + direction * dist / sp
-        vflat[pix[sel]] = np.clip(ext, cpix[sel] - 0.5, cpix[sel] + 0.5)
-        rflat[pix[sel]] = True
-    if axis == 0:
-        return value.T.copy(), refined.T.copy()
-    return value, refined
+    e_pos = s0 + t  # edge position along its line, px (float64)
+    e_val = lo + 0.5  # projector coordinate of the edge
+    # intervals between consecutive edges of a line
+    dv = e_val[1:] - e_val[:-1]
+    span = e_pos[1:] - e_pos[:-1]
+    iv_ok = (line[1:] == line[:-1]) & (np.abs(dv) == 1.0) & (span > 0) & (span <= max_span_px)
+    beta = np.where(iv_ok, dv / np.where(iv_ok, span, 1.0), np.nan)
+    alpha = e_val[:-1] - beta * e_pos[:-1]
+    mid = np.where(iv_ok, np.minimum(e_val[:-1], e_val[1:]) + 0.5, -2).astype(np.int32)
+    # sentinel interval n_e - 1 (after the last edge) and -1 (before the first)
+    alpha = np.append(alpha, np.nan).astype(np.float32)
+    beta = np.append(beta, np.nan).astype(np.float32)
+    mid = np.append(mid, np.int32(-2))
+    A = np.full((H, W), -1, np.int32)
+    if axis == 1:
+        A.reshape(-1)[f1] = np.arange(n_e, dtype=np.int32)
+        prev = np.maximum.accumulate(A, axis=1)
+        s_coord = np.arange(W, dtype=np.float32)[None, :]
+    else:
+        A.reshape(-1)[f1] = np.arange(n_e, dtype=np.int32)
+        prev = A  # running maximum down the columns, row by row (faster than accumulate(axis=0))
+        for r in range(1, H):
+            np.maximum(prev[r - 1], prev[r], out=prev[r])
+        s_coord = np.arange(H, dtype=np.float32)[:, None]
+    # prev == -1 reads the sentinel at the end (index -1) of alpha/beta/mid
+    good = (mid[prev] == code) & ok
+    interp = alpha[prev] + beta[prev] * s_coord
+    out = np.where(good, interp, value)
+    refined |= good
+    # one usable edge only: extrapolate with the spacing of the two edges on that side
+    rest = np.flatnonzero((ok & ~good).reshape(-1))
+    if rest.size:
+        pe = prev.reshape(-1)[rest].astype(np.int64)
+        if axis == 1:
+            pl, ps = rest // W, (rest % W).astype(np.float64)
+        else:
+            pl, ps = rest % W, (rest // W).astype(np.float64)
+        cr = cflat[rest].astype(np.float64)
+        vflat = out.reshape(-1)
+        rflat = refined.reshape(-1)
+        done = np.zeros(rest.size, bool)
+        for e1, e2 in ((pe, pe - 1), (pe + 1, pe + 2)):
+            inb = (e1 >= 0) & (e1 < n_e) & (e2 >= 0) & (e2 < n_e) & ~done
+            j = np.flatnonzero(inb)
+            a, b = e1[j], e2[j]
+            okk = (line[a] == pl[j]) & (line[b] == pl[j]) & (np.abs(e_val[a] - cr[j]) == 0.5)
+            okk &= np.abs(e_val[a] - e_val[b]) == 1.0
+            sp = np.abs(e_pos[a] - e_pos[b])
+            dist = np.abs(ps[j] - e_pos[a])
+            okk &= (sp > 0) & (sp <= max_span_px) & (dist <= 2.0 * sp)
+            j, a, b, sp, dist = j[okk], a[okk], b[okk], sp[okk], dist[okk]
+            ext = e_val[a] + (e_val[a] - e_val[b]) * dist / sp
+            vflat[rest[j]] = np.clip(ext, cr[j] - 0.5, cr[j] + 0.5)
+            rflat[rest[j]] = True
+            done[j] = True
+    return out, refined
 
 
 def estimate_phase_gamma(samples: np.ndarray, steps: int) -> float:
