@@ -46,7 +46,6 @@ from pointcloud.types import (
 from pose.types import TorchPoses
 from web_viewer.results import ResultSet, find_result_sets, load_result_set
 from web_viewer.stages import (
-    EXPORT_FORMATS,
     accuracy,
     available_formats,
     compute_poses,
@@ -269,16 +268,24 @@ class ViewerApp:
             self.gui_smooth = gui.add_slider("spline smoothing m", 0.0, 1.0, 0.001, 0.0,
                                              hint="0 = the paper's m = 1/(1 + h^3/6)")
         with gui.add_folder("Torch"):
-            self.gui_work = gui.add_slider("work angle (deg)", -45.0, 45.0, 1.0, 0.0)
-            self.gui_travel = gui.add_slider("travel angle (deg)", -30.0, 30.0, 1.0, 10.0,
+            self.gui_work = gui.add_slider("work angle (deg)", -60.0, 60.0, 1.0, 0.0)
+            self.gui_travel = gui.add_slider("travel angle (deg)", -45.0, 45.0, 1.0, 10.0,
                                              hint="positive = push")
             self.gui_pose_src = gui.add_dropdown("poses from", ("fine", "coarse"), initial_value="fine")
         with gui.add_folder("Export job"):
+            from pose.jobspec import FORMAT_SPECS
+
+            fmts = available_formats()
+            robot = tuple(f for f in fmts if f not in ("csv", "json"))
+            table = tuple(f for f in fmts if f in ("csv", "json"))
             self.gui_export = {}
-            for fmt in available_formats():
-                b = gui.add_button(f"Export {fmt}", hint=f"download the {fmt} job file ({EXPORT_FORMATS[fmt]})")
-                b.on_click(self._make_export_cb(fmt))
-                self.gui_export[fmt] = b
+            for label, group in (("robot", robot), ("table", table)):
+                if not group:
+                    continue
+                hint = "download the job file: " + "; ".join(f"{f} = {FORMAT_SPECS[f].description}" for f in group)
+                handle = gui.add_button_group(label, group, hint=hint)
+                handle.on_click(self._export_clicked)
+                self.gui_export.update(dict.fromkeys(group, handle))
         with gui.add_folder("Station"):
             self.gui_station = gui.add_markdown("<small>click a torch frame</small>")
         with gui.add_folder("Accuracy and timing"):
@@ -313,19 +320,18 @@ class ViewerApp:
         paths = " ".join(f"{chip(c)} {k}" for k, c in PATH_COLORS.items())
         return f"<small>{seg}<br>paths: {paths}<br>error: {err}</small>"
 
-    def _make_export_cb(self, fmt: str) -> Callable:
-        def cb(event: viser.GuiEvent) -> None:
-            try:
-                name, data = self.export_bytes(fmt)
-            except Exception as exc:  # reported in the page
-                log.exception("export %s failed", fmt)
-                self._status(f"**export {fmt} failed**: {exc}")
-                return
-            if event.client is not None:
-                event.client.send_file_download(name, data, save_immediately=True)
-            self._status(f"exported {name} ({len(data)} bytes)")
-
-        return cb
+    def _export_clicked(self, event: viser.GuiEvent) -> None:
+        """An export button: send the job file of the poses on screen to that browser."""
+        fmt = str(event.target.value)
+        try:
+            name, data = self.export_bytes(fmt)
+        except Exception as exc:  # reported in the page
+            log.exception("export %s failed", fmt)
+            self._status(f"**export {fmt} failed**: {exc}")
+            return
+        if event.client is not None:
+            event.client.send_file_download(name, data, save_immediately=True)
+        self._status(f"exported {name} ({len(data)} bytes)")
 
     # -------------------------------------------------------------- loading
     def _load(self, name: str) -> None:
@@ -542,7 +548,7 @@ class ViewerApp:
         """The job file for the poses on screen (current sliders).
 
         Args:
-            fmt: A format of :data:`web_viewer.stages.EXPORT_FORMATS`.
+            fmt: A format of ``pose.jobspec.FORMATS``.
 
         Returns:
             ``(file_name, content)``.

@@ -18,20 +18,12 @@ from scipy.spatial import cKDTree
 
 from globallocal.capture_io import atomic_dir, replace_dir, write_capture_set, write_json_atomic
 from globallocal.config import PipelineConfig, SimulateConfig
+from pointcloud.pathio import path_from_polyline, write_path_csv
 from pointcloud.types import LABEL_GROOVE, LABEL_OTHER, LABEL_PLATE, LABEL_REJECTED, LABEL_SEAM, SeamPath
-from web_viewer.results import path_from_points
-from web_viewer.stages import accuracy, compute_poses, export_job, poses_to_dict
+from pose.step import poses_and_jobs
+from web_viewer.stages import accuracy
 
 log = logging.getLogger(__name__)
-
-
-def _write_path_csv(path: Path, sp: SeamPath) -> None:
-    cols = [sp.arc_length_mm[:, None], sp.points_base, sp.tangents_base, sp.normals_base, sp.confidence[:, None]]
-    names = ["s_mm", "x_mm", "y_mm", "z_mm", "tx", "ty", "tz", "nx", "ny", "nz", "confidence"]
-    for k, v in sp.groove.items():
-        cols.append(np.asarray(v)[:, None])
-        names.append(k)
-    np.savetxt(path, np.concatenate(cols, axis=1), delimiter=",", header=",".join(names), comments="", fmt="%.6f")
 
 
 def _perturbed(truth: np.ndarray, normal: np.ndarray, *, step_mm: float, amp_mm: float, rng: np.random.Generator,
@@ -42,7 +34,7 @@ def _perturbed(truth: np.ndarray, normal: np.ndarray, *, step_mm: float, amp_mm:
     pts = np.stack([np.interp(s_out, s, truth[:, k]) for k in range(3)], axis=1)
     phase = rng.uniform(0, 2 * np.pi, 3)
     wobble = amp_mm * np.sin(2 * np.pi * s_out[:, None] / 37.0 + phase) + rng.normal(0, amp_mm / 4, pts.shape)
-    return path_from_points(pts + wobble, normal=normal, source=source)
+    return path_from_polyline(pts + wobble, normal, step_mm=step_mm, source=source)
 
 
 def write_dev_results(
@@ -112,7 +104,7 @@ def write_dev_results(
     plane = np.concatenate([n, [-top]])
 
     cfg = PipelineConfig()
-    truth = path_from_points(wp.seam_base, normal=wp.joint_normal_base, source="truth")
+    truth = path_from_polyline(wp.seam_base, wp.joint_normal_base, step_mm=0.25, source="truth")
     coarse = _perturbed(wp.seam_base, wp.joint_normal_base, step_mm=1.0, amp_mm=0.15, rng=rng, source="coarse")
     fine = _perturbed(wp.seam_base, wp.joint_normal_base, step_mm=2.0, amp_mm=0.03, rng=rng, source="fine")
     groove_cols = ("top_width_mm", "depth_mm", "angle_deg", "gap_mm", "misalignment_mm")
@@ -120,8 +112,6 @@ def write_dev_results(
     fine = SeamPath(**{**fine.__dict__, "groove": {
         k: np.interp(fine.arc_length_mm, s_truth, np.asarray(wp.groove[k])) for k in groove_cols if k in wp.groove
     }})
-    poses = compute_poses(path=fine, config=cfg, work_angle_deg=cfg.pose.work_angle_deg,
-                          travel_angle_deg=cfg.pose.travel_angle_deg)
     report = {
         "capture_dir": str(capture_dir.resolve()),
         "workpiece": workpiece,
@@ -134,7 +124,7 @@ def write_dev_results(
         },
         "timings_s": {"simulate": t_sim, "decode": 0.0, "segment": 0.0, "seam_points": 0.0, "path": 0.0},
         "counts": {"cloud_points": int(len(pts)), "seam_points": int((labels == LABEL_SEAM).sum()),
-                   "coarse_stations": len(coarse), "fine_stations": len(fine), "poses": len(poses)},
+                   "coarse_stations": len(coarse), "fine_stations": len(fine)},
         "segmentation": {"plane": plane.tolist()},
         "warnings": ["stand-in results built from ground truth (web_viewer.devdata)"],
     }
@@ -148,15 +138,36 @@ def write_dev_results(
         o3d.io.write_point_cloud(str(tmp / "cloud.ply"), pc, write_ascii=False)
         np.savez_compressed(tmp / "cloud_meta.npz", cam_id=cam_id, pixel_index=pix,
                             quality=np.ones(len(pts), np.float32), labels=labels)
-        _write_path_csv(tmp / "coarse_path.csv", coarse)
-        _write_path_csv(tmp / "fine_path.csv", fine)
-        write_json_atomic(tmp / "poses.json", poses_to_dict(poses))
-        (tmp / "jobs").mkdir()
-        for fmt in ("csv", "json"):
-            fname, data = export_job(poses=poses, fmt=fmt, config=cfg, name="SEAM")
-            (tmp / "jobs" / fname).write_bytes(data)
+        write_path_csv(coarse, tmp / "coarse_path.csv")
+        write_path_csv(fine, tmp / "fine_path.csv")
+        step = poses_and_jobs(fine, pose=cfg.pose.model_dump(), export=cfg.export.model_dump(), results_dir=tmp,
+                              formats=("krl", "csv"))
+        report["counts"]["poses"] = len(step.poses)
+        report["timings_s"].update(step.timings_s)
         (tmp / "truth_seam.csv").write_bytes((capture_dir / "truth" / "seam.csv").read_bytes())
         write_json_atomic(tmp / "report.json", report)  # last: marks the folder complete
         replace_dir(tmp, out)
     log.info("wrote stand-in results %s (%d points)", out, len(pts))
     return out
+
+
+def ensure_dev_batch(root: Path, *, sets: tuple[tuple[str, int], ...] = (("zigzag", 1), ("straight", 2)),
+                     max_points: int = 60_000) -> Path:
+    """A batch results folder ``root/results/<kind>`` of stand-in sets, built once and reused.
+
+    Args:
+        root: Cache folder (captures go to ``root/captures``).
+        sets: ``(workpiece, seed)`` per set.
+        max_points: Cloud points per set.
+
+    Returns:
+        ``root/results``.
+    """
+    from globallocal.batch import is_complete
+
+    res = Path(root) / "results"
+    for kind, seed in sets:
+        if not is_complete(res / kind):
+            write_dev_results(res / kind, workpiece=kind, seed=seed, capture_dir=Path(root) / "captures" / kind,
+                              max_points=max_points)
+    return res

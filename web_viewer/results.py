@@ -14,15 +14,15 @@ from pathlib import Path
 
 import numpy as np
 
+from globallocal.batch import RESULT_REQUIRED_FILES
 from globallocal.config import PipelineConfig
 from pointcloud.types import LABEL_GROOVE, LABEL_PLATE, LABEL_SEAM, SeamPath
-from pose.types import TorchPoses
+from pose.types import MOTION_APPROACH, MOTION_RETRACT, MOTION_WELD, TorchPoses
 
 log = logging.getLogger(__name__)
 
 #: Files that make a results folder complete (the rest are optional).
-REQUIRED_FILES = ("report.json", "config.json", "cloud.ply", "cloud_meta.npz", "coarse_path.csv")
-PATH_COLUMNS = ("s_mm", "x_mm", "y_mm", "z_mm", "tx", "ty", "tz", "nx", "ny", "nz", "confidence")
+REQUIRED_FILES = RESULT_REQUIRED_FILES
 
 
 @dataclass
@@ -98,32 +98,6 @@ def _read_csv(path: Path) -> tuple[list[str], np.ndarray]:
     return [h.strip() for h in header], data
 
 
-def path_from_points(
-    points: np.ndarray, *, normal: np.ndarray | None = None, source: str = "truth"
-) -> SeamPath:
-    """A :class:`SeamPath` through a polyline (tangents by finite differences).
-
-    Args:
-        points: (M, 3) polyline, mm.
-        normal: (3,) joint normal for every point (default +Z).
-        source: The path's ``source``.
-    """
-    pts = np.asarray(points, dtype=np.float64)
-    seg = np.linalg.norm(np.diff(pts, axis=0), axis=1)
-    s = np.concatenate([[0.0], np.cumsum(seg)])
-    tan = np.gradient(pts, axis=0) if len(pts) > 1 else np.array([[1.0, 0.0, 0.0]])
-    tan /= np.maximum(np.linalg.norm(tan, axis=1, keepdims=True), 1e-12)
-    n = np.array([0.0, 0.0, 1.0]) if normal is None else np.asarray(normal, dtype=np.float64)
-    return SeamPath(
-        points_base=pts,
-        tangents_base=tan,
-        arc_length_mm=s,
-        normals_base=np.tile(n / np.linalg.norm(n), (len(pts), 1)),
-        confidence=np.ones(len(pts)),
-        source=source,
-    )
-
-
 def read_path_csv(path: Path, *, source: str) -> SeamPath:
     """Read ``coarse_path.csv`` / ``fine_path.csv`` (columns of docs/results-format.md).
 
@@ -131,72 +105,45 @@ def read_path_csv(path: Path, *, source: str) -> SeamPath:
         path: The CSV file.
         source: ``"coarse"`` or ``"fine"``.
     """
-    try:
-        from pointcloud import pathio  # the stage's own reader, once it exists
+    from pointcloud.pathio import read_path_csv as _read
 
-        return pathio.read_path_csv(path, source=source)
-    except ImportError:
-        pass
-    header, data = _read_csv(Path(path))
-    col = {h: i for i, h in enumerate(header)}
-    missing = [c for c in PATH_COLUMNS if c not in col]
-    if missing:
-        raise ValueError(f"{path}: missing columns {', '.join(missing)}")
-
-    def cols(*names: str) -> np.ndarray:
-        return data[:, [col[n] for n in names]]
-
-    groove = {h: data[:, i] for h, i in col.items() if h not in PATH_COLUMNS}
-    return SeamPath(
-        points_base=cols("x_mm", "y_mm", "z_mm"),
-        tangents_base=cols("tx", "ty", "tz"),
-        arc_length_mm=data[:, col["s_mm"]],
-        normals_base=cols("nx", "ny", "nz"),
-        confidence=data[:, col["confidence"]],
-        source=source,
-        groove=groove,
-    )
+    return _read(path, source=source)
 
 
 def read_truth_csv(path: Path, *, normal: np.ndarray | None = None) -> SeamPath:
     """Read ``truth_seam.csv`` (``x_mm,y_mm,z_mm[,groove columns]``) as a path."""
     header, data = _read_csv(Path(path))
     col = {h: i for i, h in enumerate(header)}
+    from pointcloud.pathio import path_from_polyline
+
     pts = data[:, [col["x_mm"], col["y_mm"], col["z_mm"]]]
-    return path_from_points(pts, normal=normal, source="truth")
+    n = np.array([0.0, 0.0, 1.0]) if normal is None else np.asarray(normal, np.float64)
+    return path_from_polyline(pts, n, step_mm=0.25, source="truth")
 
 
 def poses_from_dict(d: dict) -> TorchPoses:
-    """Torch poses from the JSON layout written by ``pose`` (or this package's stand-in).
+    """Torch poses from ``poses.json`` (the JSON job format, pose/job.schema.json).
 
-    Accepts either ``{"T_base_tcp": [...], ...}`` (arrays per field) or
-    ``{"poses": [{"T_base_tcp": ..., "motion": ..., ...}, ...], "params": {...}}``.
+    Args:
+        d: The parsed document: ``poses`` is a list of ``{motion, arc_on, station,
+            s_mm, position_mm, quaternion_wxyz, speed_mm_s}``.
     """
-    if "poses" in d and isinstance(d["poses"], list):
-        rows = d["poses"]
+    from scipy.spatial.transform import Rotation
 
-        def get(key: str, default: object) -> list:
-            return [r.get(key, default) for r in rows]
-
-        motion_names = {"approach": 0, "weld": 1, "retract": 2}
-        motion = [motion_names.get(m, m) if isinstance(m, str) else m for m in get("motion", 1)]
-        T = np.asarray(get("T_base_tcp", None), dtype=np.float64)
-        return TorchPoses(
-            T_base_tcp=T.reshape(-1, 4, 4),
-            motion=np.asarray(motion, np.int8),
-            arc_on=np.asarray(get("arc_on", True), bool),
-            speed_mm_s=np.asarray(get("speed_mm_s", np.nan), np.float64),
-            station=np.asarray(get("station", -1), np.int64),
-            s_mm=np.asarray([np.nan if v is None else v for v in get("s_mm", None)], np.float64),
-            params=dict(d.get("params", {})),
-        )
+    rows = d["poses"]
+    if not rows:
+        raise ValueError("no poses")
+    motion_codes = {"approach": MOTION_APPROACH, "weld": MOTION_WELD, "retract": MOTION_RETRACT}
+    T = np.tile(np.eye(4), (len(rows), 1, 1))
+    T[:, :3, :3] = Rotation.from_quat([r["quaternion_wxyz"] for r in rows], scalar_first=True).as_matrix()
+    T[:, :3, 3] = [r["position_mm"] for r in rows]
     return TorchPoses(
-        T_base_tcp=np.asarray(d["T_base_tcp"], np.float64).reshape(-1, 4, 4),
-        motion=np.asarray(d["motion"], np.int8),
-        arc_on=np.asarray(d["arc_on"], bool),
-        speed_mm_s=np.asarray(d["speed_mm_s"], np.float64),
-        station=np.asarray(d["station"], np.int64),
-        s_mm=np.asarray([np.nan if v is None else v for v in d["s_mm"]], np.float64),
+        T_base_tcp=T,
+        motion=np.array([motion_codes[r["motion"]] for r in rows], np.int8),
+        arc_on=np.array([bool(r["arc_on"]) for r in rows]),
+        speed_mm_s=np.array([float(r["speed_mm_s"]) for r in rows]),
+        station=np.array([int(r["station"]) for r in rows], np.int64),
+        s_mm=np.array([np.nan if r.get("s_mm") is None else float(r["s_mm"]) for r in rows]),
         params=dict(d.get("params", {})),
     )
 
@@ -204,14 +151,6 @@ def poses_from_dict(d: dict) -> TorchPoses:
 def _read_poses(path: Path) -> TorchPoses | None:
     if not path.is_file():
         return None
-    try:
-        from pose import export as pose_export  # the stage's own reader, once it exists
-
-        reader = getattr(pose_export, "read_poses_json", None) or getattr(pose_export, "read_poses", None)
-        if reader is not None:
-            return reader(path)
-    except ImportError:
-        pass
     try:
         return poses_from_dict(json.loads(path.read_text()))
     except (KeyError, TypeError, ValueError) as exc:

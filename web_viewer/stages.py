@@ -2,39 +2,24 @@
 
 The viewer re-runs the coarse stage's last two steps (seam points by the depth
 rule, smoothing-spline path) from the saved cloud, labels and plate plane, the
-torch poses from a path, and the job export. The stage modules (``pointcloud``,
-``pose``) are used when they provide the functions; until then small stand-ins
-here keep the viewer usable (they are marked ``_fallback``).
+torch poses from a path (``pose.step``), and the job export (``pose.export``).
 """
 
 from __future__ import annotations
 
 import importlib
-import json
 import logging
 from collections.abc import Callable
+from pathlib import Path
 
 import numpy as np
 from scipy.spatial import cKDTree
-from scipy.spatial.transform import Rotation
 
 from globallocal.config import PipelineConfig
 from pointcloud.types import LABEL_GROOVE, LABEL_SEAM, SeamPath
-from pose.types import MOTION_APPROACH, MOTION_RETRACT, MOTION_WELD, TorchPoses
+from pose.types import TorchPoses
 
 log = logging.getLogger(__name__)
-
-#: Robot job formats offered for download: format -> file extension.
-EXPORT_FORMATS: dict[str, str] = {
-    "krl": ".src",
-    "rapid": ".mod",
-    "jbi": ".JBI",
-    "ls": ".ls",
-    "urscript": ".script",
-    "csv": ".csv",
-    "json": ".json",
-}
-
 
 def _find(module: str, *names: str) -> Callable | None:
     """The first function ``names`` of ``module`` that exists, else None."""
@@ -219,151 +204,63 @@ def _fallback_coarse(points, labels, plane, seam_cfg, path_cfg):  # noqa: ANN001
 
 # ------------------------------------------------------------- torch poses
 def compute_poses(*, path: SeamPath, config: PipelineConfig, work_angle_deg: float, travel_angle_deg: float) -> TorchPoses:
-    """Torch poses along a path with the given work and travel angles.
+    """Torch poses along a path (``pose.step.poses_from_config``) with the angles overridden.
 
     Args:
-        path: The seam path (M points).
-        config: Pipeline configuration (pose section: stand-off, approach...).
+        path: The seam path (M stations).
+        config: Pipeline configuration (pose and export sections: stand-off, approach, speeds...).
         work_angle_deg: Work angle, degrees.
-        travel_angle_deg: Travel angle (push positive), degrees.
+        travel_angle_deg: Travel angle (push > 0), degrees.
 
     Returns:
         Poses including approach and retract.
     """
-    fn = _find("pose.torch", "torch_poses")
-    pc = config.pose
-    if fn is not None:  # pragma: no cover - depends on the pose stage
-        kwargs = dict(
-            work_angle_deg=float(work_angle_deg),
-            travel_angle_deg=float(travel_angle_deg),
-            standoff_mm=pc.standoff_mm,
-            approach_mm=pc.approach_mm,
-            corner_blend_mm=pc.corner_blend_mm,
-            weave_amplitude_mm=pc.weave_amplitude_mm,
-            weave_frequency_hz=pc.weave_frequency_hz,
-            speed_mm_s=config.export.speed_mm_s,
-        )
-        import inspect
+    from pose.step import poses_from_config
 
-        accepted = inspect.signature(fn).parameters
-        if not any(p.kind == p.VAR_KEYWORD for p in accepted.values()):
-            kwargs = {k: v for k, v in kwargs.items() if k in accepted}
-        return fn(path, **kwargs)
-    return _fallback_poses(path, pc, config.export.speed_mm_s, work_angle_deg, travel_angle_deg)
-
-
-def _fallback_poses(path: SeamPath, pc, speed: float, work: float, travel: float) -> TorchPoses:  # noqa: ANN001
-    """Stand-in torch poses: tool x along travel, tool z into the joint, tilted by the angles."""
-    a = path.tangents_base
-    n = path.normals_base
-    z = -n
-    y = np.cross(z, a)
-    y /= np.maximum(np.linalg.norm(y, axis=1, keepdims=True), 1e-12)
-    x = np.cross(y, z)
-    R_seam = np.stack([x, y, z], axis=2)
-    tilt = Rotation.from_euler("xy", [work, -travel], degrees=True).as_matrix()
-    R = R_seam @ tilt
-    M = len(path)
-    T = np.tile(np.eye(4), (M + 2, 1, 1))
-    T[1:-1, :3, :3] = R
-    T[1:-1, :3, 3] = path.points_base
-    T[0, :3, :3], T[0, :3, 3] = R[0], path.points_base[0] + n[0] * pc.approach_mm
-    T[-1, :3, :3], T[-1, :3, 3] = R[-1], path.points_base[-1] + n[-1] * pc.approach_mm
-    motion = np.full(M + 2, MOTION_WELD, np.int8)
-    motion[0], motion[-1] = MOTION_APPROACH, MOTION_RETRACT
-    arc = motion == MOTION_WELD
-    arc[1] = False
-    return TorchPoses(
-        T_base_tcp=T,
-        motion=motion,
-        arc_on=arc,
-        speed_mm_s=np.full(M + 2, float(speed)),
-        station=np.concatenate([[-1], np.arange(M), [-1]]),
-        s_mm=np.concatenate([[np.nan], path.arc_length_mm, [np.nan]]),
-        params={"work_angle_deg": float(work), "travel_angle_deg": float(travel), "fallback": True},
-    )
+    pose = {**config.pose.model_dump(), "work_angle_deg": float(work_angle_deg),
+            "travel_angle_deg": float(travel_angle_deg)}
+    return poses_from_config(path, pose, config.export.model_dump())
 
 
 # ------------------------------------------------------------------ export
 def available_formats() -> list[str]:
-    """Job formats this installation can write (all of them once ``pose.export`` exists)."""
-    if _find("pose.export", "export_job") is not None:  # pragma: no cover - depends on the pose stage
-        return list(EXPORT_FORMATS)
-    return ["csv", "json"]
+    """Job formats offered for download (``pose.jobspec.FORMATS``)."""
+    from pose.jobspec import FORMATS
+
+    return list(FORMATS)
 
 
 def export_job(*, poses: TorchPoses, fmt: str, config: PipelineConfig, name: str) -> tuple[str, bytes]:
-    """A robot job file for the poses, in memory.
+    """A robot job file for the poses, in memory (``pose.export.render_job``).
 
     Args:
         poses: Torch poses.
-        fmt: One of :data:`EXPORT_FORMATS`.
-        config: Pipeline configuration (export section).
-        name: Base file name (set name).
+        fmt: A format of ``pose.jobspec.FORMATS``.
+        config: Pipeline configuration (export section: limits, workspace box...).
+        name: Program name (sanitised to the controller's limits by the writer).
 
     Returns:
-        ``(file_name, content)``; a format that writes several files (KRL .src +
-        .dat, split programs) comes back as one zip file.
+        ``(file_name, content)``; a job of several files (KRL .src + .dat, split
+        sub-programs) comes back as one zip file.
+
+    Raises:
+        ValueError: unknown format, or a pose the controller would reject (e.g.
+            outside the workspace box; the message names the station).
     """
-    if fmt not in EXPORT_FORMATS:
-        raise ValueError(f"unknown job format {fmt!r}; choose one of {', '.join(EXPORT_FORMATS)}")
-    fn = _find("pose.export", "export_job")
-    if fn is not None:  # pragma: no cover - depends on the pose stage
-        return _real_export(fn, poses, fmt, config, name)
-    if fmt == "csv":
-        return f"{name}.csv", _poses_csv(poses).encode()
-    if fmt == "json":
-        return f"{name}.json", _poses_json(poses).encode()
-    raise ValueError(f"job format {fmt!r} needs pose.export, which is not installed")
-
-
-def _real_export(fn, poses, fmt, config, name):  # noqa: ANN001, ANN202
     import io
-    import tempfile
     import zipfile
-    from pathlib import Path
 
-    with tempfile.TemporaryDirectory(prefix="globallocal-export-") as tmp:
-        out = fn(poses, fmt=fmt, out_dir=Path(tmp), config=config.export)
-        files = sorted(p for p in Path(tmp).rglob("*") if p.is_file())
-        if not files and out is not None:
-            files = [Path(out)]
-        if len(files) == 1:
-            return files[0].name, files[0].read_bytes()
-        buf = io.BytesIO()
-        with zipfile.ZipFile(buf, "w", zipfile.ZIP_DEFLATED) as zf:
-            for f in files:
-                zf.write(f, f.relative_to(tmp))
-        return f"{name}_{fmt}.zip", buf.getvalue()
+    from pose.export import render_job
+    from pose.step import export_options_from
 
-
-def poses_to_dict(poses: TorchPoses) -> dict:
-    """JSON-ready dict of arrays (the layout :func:`web_viewer.results.poses_from_dict` reads)."""
-    return {
-        "units": "mm",
-        "frame": "base",
-        "T_base_tcp": np.round(poses.T_base_tcp, 9).tolist(),
-        "motion": poses.motion.tolist(),
-        "arc_on": poses.arc_on.tolist(),
-        "speed_mm_s": poses.speed_mm_s.tolist(),
-        "station": poses.station.tolist(),
-        "s_mm": [None if not np.isfinite(v) else float(v) for v in poses.s_mm],
-        "params": poses.params,
-    }
-
-
-def _poses_json(poses: TorchPoses) -> str:
-    return json.dumps(poses_to_dict(poses), indent=1) + "\n"
-
-
-def _poses_csv(poses: TorchPoses) -> str:
-    q = Rotation.from_matrix(poses.T_base_tcp[:, :3, :3]).as_quat(scalar_first=True)
-    lines = ["index,motion,arc_on,speed_mm_s,station,s_mm,x_mm,y_mm,z_mm,qw,qx,qy,qz"]
-    for i in range(len(poses)):
-        p = poses.T_base_tcp[i, :3, 3]
-        lines.append(
-            f"{i},{int(poses.motion[i])},{int(poses.arc_on[i])},{poses.speed_mm_s[i]:.3f},{int(poses.station[i])},"
-            f"{poses.s_mm[i]:.4f},{p[0]:.4f},{p[1]:.4f},{p[2]:.4f},"
-            + ",".join(f"{v:.9f}" for v in q[i])
-        )
-    return "\n".join(lines) + "\n"
+    exp = config.export.model_dump()
+    files = render_job(poses, fmt, name=name, options=export_options_from(exp, fmt))
+    if len(files) == 1:
+        (fname, text), = files.items()
+        return fname, text.encode()
+    buf = io.BytesIO()
+    with zipfile.ZipFile(buf, "w", zipfile.ZIP_DEFLATED) as zf:
+        for fname, text in files.items():
+            zf.writestr(fname, text)
+    first = next(iter(files))
+    return f"{Path(first).stem}_{fmt}.zip", buf.getvalue()

@@ -1,0 +1,138 @@
+"""The viewer in a real browser: Debian's chromium driven by playwright (no downloaded browser).
+
+Set ``GLOBALLOCAL_UPDATE_SCREENSHOT=1`` to also write the README's docs/viewer.png.
+"""
+
+from __future__ import annotations
+
+import io
+import os
+import shutil
+import time
+import zipfile
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+
+from web_viewer.app import ViewerApp
+from web_viewer.devdata import ensure_dev_batch
+
+pytestmark = pytest.mark.browser
+
+ROOT = Path(__file__).resolve().parents[1]
+CHROMIUM = "/usr/bin/chromium"
+CHROMIUM_ARGS = [
+    "--headless", "--no-sandbox", "--enable-unsafe-swiftshader", "--use-angle=swiftshader",
+    "--disable-background-networking", "--disable-component-update", "--disable-sync",
+]
+CONNECTED = "() => !document.body.innerText.includes('Connecting')"
+
+
+@pytest.fixture(scope="session")
+def viewer_results(tmp_path_factory) -> Path:
+    return ensure_dev_batch(tmp_path_factory.getbasetemp() / "viewer_data")
+
+
+@pytest.fixture(scope="module")
+def browser():
+    if not Path(CHROMIUM).is_file():
+        msg = f"{CHROMIUM} is missing: run `make system-deps` as root (apt-get install chromium)"
+        if os.environ.get("CI"):
+            pytest.fail(msg)
+        pytest.skip(msg)
+    from playwright.sync_api import sync_playwright
+
+    with sync_playwright() as p:
+        br = p.chromium.launch(executable_path=CHROMIUM, args=CHROMIUM_ARGS)
+        yield br
+        br.close()
+
+
+def _wait_until(fn, timeout: float = 20.0) -> bool:  # noqa: ANN001
+    t0 = time.time()
+    while time.time() - t0 < timeout:
+        if fn():
+            return True
+        time.sleep(0.1)
+    return False
+
+
+def _scene_pixels(png: bytes, panel_px: int) -> np.ndarray:
+    img = cv2.imdecode(np.frombuffer(png, np.uint8), cv2.IMREAD_COLOR)
+    h, w = img.shape[:2]
+    w_scene = w - panel_px
+    return img[int(0.3 * h):int(0.7 * h), int(0.25 * w_scene):int(0.75 * w_scene)]
+
+
+def test_viewer_in_chromium(browser, viewer_results, tmp_path):
+    app = ViewerApp(viewer_results, port=0)
+    try:
+        app.gui_set.value = "zigzag"
+        assert app.wait_idle(60)
+        page = browser.new_page(viewport={"width": 1280, "height": 800}, accept_downloads=True)
+        page.goto(app.url)
+        page.wait_for_function(CONNECTED, timeout=60_000)
+        assert _wait_until(lambda: len(app.server.get_clients()) == 1)
+
+        # the GUI controls are there
+        for text in ("depth ratio", "spline smoothing m", "work angle (deg)", "travel angle (deg)", "poses from"):
+            assert page.get_by_text(text, exact=True).count() == 1, text
+        assert page.get_by_role("slider").count() == 4
+        buttons = page.get_by_role("button").all_inner_texts()
+        for fmt in ("krl", "rapid", "jbi", "ls", "urscript", "csv", "json"):  # one export button per format
+            assert fmt in buttons, buttons
+        assert "RMSE" in page.inner_text("body")
+
+        # a slider moved with the keyboard re-runs the coarse stage on the server
+        before = app.server.scene.get_handle_by_name("/paths/coarse").points.copy()
+        slider = page.get_by_role("slider").nth(0)
+        slider.focus()
+        for _ in range(3):
+            slider.press("ArrowRight")
+        assert _wait_until(lambda: abs(app.gui_ratio.value - 0.95) < 1e-9)
+        assert app.wait_idle(60) and app.last_error is None
+        after = app.server.scene.get_handle_by_name("/paths/coarse").points
+        assert after.shape != before.shape or not np.allclose(after, before)
+
+        # export buttons download the job files
+        with page.expect_download(timeout=30_000) as dl:
+            page.get_by_role("button", name="csv", exact=True).click()
+        csv_path = Path(dl.value.path())
+        assert dl.value.suggested_filename.endswith(".csv")
+        lines = csv_path.read_text().splitlines()
+        assert len(lines) >= len(app.poses)
+        with page.expect_download(timeout=30_000) as dl:
+            page.get_by_role("button", name="krl", exact=True).click()
+        data = Path(dl.value.path()).read_bytes()
+        names = zipfile.ZipFile(io.BytesIO(data)).namelist() if dl.value.suggested_filename.endswith(".zip") else [
+            dl.value.suggested_filename]
+        assert any(n.lower().endswith(".src") for n in names)
+
+        # the 3D view shows something in its centre
+        # hide the software-WebGL notice and the download notices (clicking them away races their animation)
+        page.add_style_tag(content=".mantine-Notification-root { display: none !important; }")
+        panel = 400
+        blank = True
+        for _ in range(40):  # software WebGL takes a moment for the first frames
+            png = page.screenshot()
+            centre = _scene_pixels(png, panel)
+            coloured = np.abs(centre.astype(int) - centre.mean(axis=(0, 1))).sum(axis=2) > 40
+            if centre.std() > 15 and coloured.mean() > 0.05:
+                blank = False
+                break
+            time.sleep(0.25)
+        shot = tmp_path / "viewer.png"
+        shot.write_bytes(png)
+        assert not blank, f"the centre of the view is blank (screenshot {shot})"
+        if os.environ.get("GLOBALLOCAL_UPDATE_SCREENSHOT"):
+            time.sleep(1.0)
+            page.screenshot(path=str(tmp_path / "full.png"))
+            img = cv2.imread(str(tmp_path / "full.png"))
+            small = cv2.resize(img, (960, 600), interpolation=cv2.INTER_AREA)
+            cv2.imwrite(str(tmp_path / "small.png"), small, [cv2.IMWRITE_PNG_COMPRESSION, 9])
+            shutil.copyfile(tmp_path / "small.png", ROOT / "docs" / "viewer.png")
+        page.close()
+    finally:
+        app.stop()

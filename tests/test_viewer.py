@@ -1,0 +1,250 @@
+"""The viser viewer from Python: scene nodes by name, sliders, set switching, export, clean stop."""
+
+from __future__ import annotations
+
+import csv
+import io
+import os
+import signal
+import socket
+import subprocess
+import sys
+import threading
+import time
+import urllib.request
+import zipfile
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from pointcloud.types import LABEL_SEAM
+from web_viewer import app as viewer_app
+from web_viewer.app import SEGMENT_COLORS, ViewerApp, decimate, error_colors, segment_colors
+from web_viewer.devdata import ensure_dev_batch
+from web_viewer.results import find_result_sets, load_result_set
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+@pytest.fixture(scope="session")
+def viewer_results(tmp_path_factory) -> Path:
+    """A batch results folder with a zig-zag and a straight set (shared with test_browser)."""
+    return ensure_dev_batch(tmp_path_factory.getbasetemp() / "viewer_data")
+
+
+@pytest.fixture
+def viewer(viewer_results):
+    app = ViewerApp(viewer_results, port=0)
+    yield app
+    app.stop()
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def _get(url: str) -> int:
+    with urllib.request.urlopen(url, timeout=10) as r:
+        return r.status
+
+
+def test_scene_nodes_and_their_data(viewer, viewer_results):
+    assert viewer.host == "127.0.0.1" and viewer.port > 0
+    assert viewer.server.get_host() == "127.0.0.1"
+    assert viewer.url == f"http://127.0.0.1:{viewer.port}"
+    assert _get(viewer.url) == 200
+    assert viewer.set_names == ["straight", "zigzag"]
+    res = load_result_set(find_result_sets(viewer_results)[0])
+    scene = viewer.server.scene
+
+    cloud = scene.get_handle_by_name("/cloud")
+    assert cloud.precision == "float32" and cloud.points.dtype == np.float32
+    np.testing.assert_allclose(cloud.points, res.points_base.astype(np.float32), atol=1e-4)  # no float16 rounding
+    np.testing.assert_array_equal(cloud.colors, segment_colors(res.labels))
+    assert set(map(tuple, cloud.colors)) <= set(SEGMENT_COLORS.values())
+
+    coarse = scene.get_handle_by_name("/paths/coarse")
+    assert coarse.points.shape == (len(res.coarse) - 1, 2, 3)
+    np.testing.assert_allclose(coarse.points[:, 0], res.coarse.points_base[:-1], atol=1e-4)
+    fine = scene.get_handle_by_name("/paths/fine")
+    np.testing.assert_allclose(fine.points[-1, 1], res.fine.points_base[-1], atol=1e-4)
+    truth = scene.get_handle_by_name("/paths/truth")
+    assert truth is not None and len(truth.points) > len(res.coarse)
+    # per-station error colours: the stand-in coarse path is off by up to ~0.3 mm, so not all green
+    err = scene.get_handle_by_name("/errors/coarse")
+    dev = np.linalg.norm(err.points - res.coarse.points_base.astype(np.float32), axis=1)
+    assert dev.max() < 1e-3 and len(np.unique(err.colors, axis=0)) > 3
+
+    poses = scene.get_handle_by_name("/poses")
+    assert type(poses).__name__ == "BatchedAxesHandle"
+    assert poses.batched_positions.shape == (len(viewer.poses), 3)
+    np.testing.assert_allclose(poses.batched_positions, viewer.poses.T_base_tcp[:, :3, 3], atol=1e-3)
+    part = scene.get_handle_by_name("/part")
+    assert part is not None and part.vertices.shape == res.mesh[0].shape
+    # the camera looks at the part, +Z up
+    cam = viewer.server.initial_camera
+    lo, hi = res.mesh[0].min(axis=0), res.mesh[0].max(axis=0)
+    assert np.all(np.asarray(cam.look_at) > lo - 50) and np.all(np.asarray(cam.look_at) < hi + 50)
+    assert tuple(cam.up) == (0.0, 0.0, 1.0) and cam.position[2] > hi[2]
+    # the accuracy and timing panel
+    assert "| coarse |" in viewer.gui_table.content and "| fine |" in viewer.gui_table.content
+    assert "decode" in viewer.gui_table.content
+
+
+def test_sliders_rerun_the_coarse_stage_and_the_poses(viewer):
+    scene = viewer.server.scene
+    viewer.gui_pose_src.value = "coarse"  # poses follow the coarse path
+    assert viewer.wait_idle(60) and viewer.last_error is None
+    path0 = scene.get_handle_by_name("/paths/coarse").points.copy()
+    seam0 = int((viewer.labels == LABEL_SEAM).sum())
+    pos0 = scene.get_handle_by_name("/poses").batched_positions.copy()
+
+    viewer.gui_ratio.value = 0.97
+    assert viewer.wait_idle(60) and viewer.last_error is None
+    path1 = scene.get_handle_by_name("/paths/coarse").points
+    assert path1.shape != path0.shape or not np.allclose(path1, path0)
+    assert int((viewer.labels == LABEL_SEAM).sum()) < seam0  # fewer points pass a stricter rule
+    pos1 = scene.get_handle_by_name("/poses").batched_positions
+    assert pos1.shape != pos0.shape or not np.allclose(pos1, pos0)
+    assert "coarse (viewer)" in viewer.gui_table.content
+
+    viewer.gui_smooth.value = 0.2  # much smoother than the paper's m ~ 0.98
+    assert viewer.wait_idle(60) and viewer.last_error is None
+    path2 = scene.get_handle_by_name("/paths/coarse").points
+    assert path2.shape != path1.shape or not np.allclose(path2, path1)
+
+    q0 = scene.get_handle_by_name("/poses").batched_wxyzs.copy()
+    viewer.gui_work.value = 20.0
+    assert viewer.wait_idle(60) and viewer.last_error is None
+    q1 = scene.get_handle_by_name("/poses").batched_wxyzs
+    assert q1.shape == q0.shape and not np.allclose(q1, q0)
+    assert viewer.poses.params.get("work_angle_deg", 20.0) == pytest.approx(20.0)
+    viewer.gui_travel.value = -5.0
+    assert viewer.wait_idle(60) and viewer.last_error is None
+    assert not np.allclose(scene.get_handle_by_name("/poses").batched_wxyzs, q1)
+
+    # real colour toggle
+    viewer.gui_color.value = "real"
+    cols = scene.get_handle_by_name("/cloud").colors
+    assert not set(map(tuple, cols[:1000])) <= set(SEGMENT_COLORS.values())
+
+
+def test_stages_run_off_the_event_loop(viewer, monkeypatch):
+    real = viewer_app.recompute_coarse
+    calls = []
+
+    def slow(**kw):  # noqa: ANN003, ANN202
+        calls.append(kw["depth_ratio"])
+        time.sleep(0.8)
+        return real(**kw)
+
+    monkeypatch.setattr(viewer_app, "recompute_coarse", slow)
+    t0 = time.perf_counter()
+    for r in (0.80, 0.85, 0.90, 0.95):  # a slider dragged quickly
+        viewer.gui_ratio.value = r
+    assert time.perf_counter() - t0 < 0.3  # the callback returned at once
+    assert _get(viewer.url) == 200  # the server answers while the stage runs
+    assert viewer.wait_idle(60) and viewer.last_error is None
+    assert calls[-1] == pytest.approx(0.95) and len(calls) <= 3  # waiting moves coalesced, the latest computed
+
+
+def test_dropdown_switches_sets(viewer):
+    pts0 = viewer.server.scene.get_handle_by_name("/cloud").points.copy()
+    viewer.gui_set.value = "zigzag"
+    assert viewer.wait_idle(60) and viewer.last_error is None
+    assert viewer.result.name == "zigzag" and viewer.result.report["workpiece"] == "zigzag"
+    pts1 = viewer.server.scene.get_handle_by_name("/cloud").points
+    assert pts1.shape != pts0.shape or not np.allclose(pts1, pts0)
+    assert "zigzag" in viewer.gui_table.content
+
+
+def test_clicking_a_torch_frame_shows_pose_and_error(viewer):
+    k = 5
+    text = viewer.select_pose(k)
+    assert "pose 5" in text and "error 3D mm" in text and "KUKA A,B,C" in text
+    sel = viewer.server.scene.get_handle_by_name("/selected")
+    np.testing.assert_allclose(sel.position, viewer.poses.T_base_tcp[k, :3, 3], atol=1e-4)
+    assert viewer.gui_station.content == text
+    with pytest.raises(IndexError):
+        viewer.select_pose(10_000)
+
+
+def test_export_every_format(viewer):
+    name, data = viewer.export_bytes("csv")
+    rows = list(csv.reader(io.StringIO(data.decode())))
+    assert name.endswith(".csv") and len(rows) >= len(viewer.poses)
+    for fmt in ("krl", "rapid", "jbi", "ls", "urscript", "json"):
+        name, data = viewer.export_bytes(fmt)
+        assert len(data) > 200, fmt
+        if name.endswith(".zip"):
+            assert len(zipfile.ZipFile(io.BytesIO(data)).namelist()) >= 2
+
+
+def test_decimation_keeps_seam_points(viewer_results):
+    res = load_result_set(find_result_sets(viewer_results)[0])
+    idx = decimate(res.labels, 5000)
+    n_seam = int((res.labels == LABEL_SEAM).sum())
+    assert len(idx) == 5000 and np.all(np.diff(idx) > 0)
+    assert int((res.labels[idx] == LABEL_SEAM).sum()) == n_seam
+    app = ViewerApp(viewer_results, port=0, max_points=5000)
+    try:
+        assert len(app.server.scene.get_handle_by_name("/cloud").points) == 5000
+        assert "showing 5000" in app.gui_table.content
+    finally:
+        app.stop()
+
+
+def test_error_colour_scale():
+    c = error_colors(np.array([0.0, 0.3, 2.0]))
+    assert c[0, 1] > c[0, 0]  # green
+    assert c[1, 0] > 200 and c[1, 1] > 180  # yellow at the target
+    assert c[2, 0] == 255 and c[2, 1] < 60  # red
+
+
+def test_busy_port_moves_and_stop_frees_it(viewer_results):
+    port = _free_port()
+    a = ViewerApp(viewer_results, port=port)
+    b = ViewerApp(viewer_results, port=port)
+    try:
+        assert a.port == port and b.port != port and b.port > 0
+        assert _get(b.url) == 200
+    finally:
+        b.stop()
+        a.stop()
+    threads = [t for t in threading.enumerate() if t.name.startswith("viewer-stage")]
+    assert not threads
+    with pytest.raises(OSError):
+        _get(a.url)
+
+
+def test_view_command_serves_and_stops_on_ctrl_c(viewer_results):
+    env = {**os.environ, "PYTHONUNBUFFERED": "1"}
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "globallocal.cli", "view", str(viewer_results), "--port", "0"],
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env, cwd=ROOT,
+    )
+    try:
+        url = None
+        t0 = time.time()
+        while time.time() - t0 < 60 and url is None:
+            line = proc.stderr.readline()
+            if not line:
+                break
+            if line.startswith("viewer: "):
+                url = line.split()[1]
+        assert url is not None and url.startswith("http://127.0.0.1:")
+        assert _get(url) == 200
+        proc.send_signal(signal.SIGINT)
+        assert proc.wait(timeout=30) == 0
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+
+
+def test_view_command_rejects_a_folder_without_results(tmp_path):
+    res = subprocess.run([sys.executable, "-m", "globallocal.cli", "view", str(tmp_path), "--port", "0"],
+                         capture_output=True, text=True, cwd=ROOT)
+    assert res.returncode == 2 and "holds no complete results folder" in res.stderr
