@@ -1,0 +1,319 @@
+"""Smoothing-spline seam path (seed 002, section III.D, eq. 2-5).
+
+The ordered seam points are fitted coordinate by coordinate with smoothing
+splines ``x(t), y(t), z(t)`` (eq. 2) on the chord-length parameter ``t`` (mm):
+natural cubic splines minimising ``sum w_i (y_i - s(t_i))^2 + lam int s''^2``
+(eq. 3-4; scipy's :func:`~scipy.interpolate.make_smoothing_spline`).
+
+**Smoothing weight.** The paper's ``m = 1 / (1 + h^3 / 6)`` (eq. 5, ``h`` the
+mean spacing of the fitted points) is MATLAB ``csaps``'s default smoothing
+parameter ``p``, which weights the residuals: ``p sum (y - s)^2 + (1 - p) int
+s''^2``. So ``m`` in (0, 1] is the parameter here, and scipy's ``lam = (1 - m) /
+m`` (``= h^3 / 6`` for the default). ``smoothing`` overrides ``m``; ``m = 1``
+interpolates.
+
+**Corners.** Zig-zag corners must stay sharp. The turning angle between the
+chords ``corner_scale_mm`` behind and ahead of each point is computed; local
+maxima above ``corner_angle_deg`` are corners. Each corner is placed at the
+intersection (closest approach) of straight lines fitted to the two legs next
+to it (``corner_exclude_mm`` to ``corner_fit_mm`` away), the points within
+``corner_exclude_mm`` are dropped, and the pieces between corners are fitted
+separately with the corner as a heavily weighted end point, so they meet there.
+
+**Resampling.** Every piece is resampled at ``step_mm`` of arc length; the
+corners and the end point are kept exactly (so the last step of a piece may be
+shorter). Tangents are the spline derivatives (at a corner the mean of the two
+pieces' directions); normals are the joint normal made orthogonal to the
+tangent.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import time
+
+import numpy as np
+from scipy.interpolate import make_smoothing_spline
+
+from pointcloud.errors import SeamTooShortError
+from pointcloud.types import SeamPath
+from structured_light.checks import check_points
+
+log = logging.getLogger(__name__)
+
+#: Parameters of :func:`fit_path` that a config object may supply.
+PATH_PARAMS = (
+    "step_mm", "smoothing", "corner_angle_deg", "corner_scale_mm", "corner_fit_mm", "corner_exclude_mm",
+    "min_length_mm", "direction",
+)
+
+
+def paper_smoothing(h_mm: float) -> float:
+    """The paper's smoothing factor ``m = 1 / (1 + h^3 / 6)`` (eq. 5) for mean spacing ``h`` in mm."""
+    return 1.0 / (1.0 + h_mm**3 / 6.0)
+
+
+def smoothing_lambda(m: float) -> float:
+    """scipy's ``lam`` for the csaps-style factor ``m`` in (0, 1]: ``(1 - m) / m``."""
+    if not 0.0 < m <= 1.0:
+        raise ValueError(f"smoothing m must be within (0, 1], got {m}")
+    return (1.0 - m) / m
+
+
+def chord_parameter(points: np.ndarray) -> np.ndarray:
+    """(N,) cumulative chord length, strictly increasing, mm."""
+    seg = np.linalg.norm(np.diff(points, axis=0), axis=1)
+    return np.concatenate([[0.0], np.cumsum(np.maximum(seg, 1e-6))])
+
+
+def _line_fit(pts: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    c = pts.mean(axis=0)
+    _, _, vt = np.linalg.svd(pts - c, full_matrices=False)
+    d = vt[0]
+    if d @ (pts[-1] - pts[0]) < 0:
+        d = -d
+    return c, d
+
+
+def _closest_between_lines(c1: np.ndarray, d1: np.ndarray, c2: np.ndarray, d2: np.ndarray) -> np.ndarray:
+    """Midpoint of the common perpendicular of two 3D lines."""
+    w = c1 - c2
+    b = d1 @ d2
+    den = 1.0 - b * b
+    if den < 1e-9:
+        return 0.5 * (c1 + c2)
+    s = (b * (d2 @ w) - (d1 @ w)) / den
+    u = ((d2 @ w) - b * (d1 @ w)) / den
+    return 0.5 * ((c1 + s * d1) + (c2 + u * d2))
+
+
+def detect_corners(
+    points: np.ndarray,
+    t: np.ndarray,
+    *,
+    angle_deg: float = 20.0,
+    scale_mm: float = 5.0,
+    fit_mm: float = 10.0,
+    exclude_mm: float = 1.5,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Sharp corners of an ordered polyline.
+
+    Args:
+        points: (N, 3) ordered points, mm.
+        t: (N,) their chord-length parameter, mm.
+        angle_deg: Least turning angle of a corner, degrees.
+        scale_mm: Chord length behind and ahead used for the turning angle, mm.
+        fit_mm: Leg length fitted by a line on each side, mm.
+        exclude_mm: Points this close to a corner are left out of the leg fits, mm.
+
+    Returns:
+        ``(corner_t, corner_points)``: (K,) parameters and (K, 3) refined corners.
+    """
+    n = len(points)
+    if n < 5 or t[-1] < 2 * scale_mm:
+        return np.zeros(0), np.zeros((0, 3))
+    tb = np.interp(t - scale_mm, t, np.arange(n))
+    ta = np.interp(t + scale_mm, t, np.arange(n))
+
+    def at(fi: np.ndarray) -> np.ndarray:
+        i0 = np.floor(fi).astype(np.int64)
+        i1 = np.minimum(i0 + 1, n - 1)
+        f = (fi - i0)[:, None]
+        return (1 - f) * points[i0] + f * points[i1]
+
+    back = points - at(tb)
+    ahead = at(ta) - points
+    nb = np.linalg.norm(back, axis=1)
+    na = np.linalg.norm(ahead, axis=1)
+    valid = (t - scale_mm >= t[0]) & (t + scale_mm <= t[-1]) & (nb > 0.5 * scale_mm) & (na > 0.5 * scale_mm)
+    cosang = np.einsum("ij,ij->i", back, ahead) / np.maximum(nb * na, 1e-12)
+    ang = np.degrees(np.arccos(np.clip(cosang, -1.0, 1.0)))
+    ang[~valid] = 0.0
+    cand = np.flatnonzero(ang > angle_deg)
+    if len(cand) == 0:
+        return np.zeros(0), np.zeros((0, 3))
+    # one corner per run of candidates: the maximum of the turning angle
+    runs = np.split(cand, np.flatnonzero(np.diff(t[cand]) > scale_mm) + 1)
+    peaks = np.array([r[np.argmax(ang[r])] for r in runs])
+    ct, cp = [], []
+    for k, i in enumerate(peaks):
+        lo_lim = t[peaks[k - 1]] + exclude_mm if k > 0 else t[0]
+        hi_lim = t[peaks[k + 1]] - exclude_mm if k + 1 < len(peaks) else t[-1]
+        leg1 = (t >= max(t[i] - fit_mm, lo_lim)) & (t <= t[i] - exclude_mm)
+        leg2 = (t >= t[i] + exclude_mm) & (t <= min(t[i] + fit_mm, hi_lim))
+        if leg1.sum() < 3 or leg2.sum() < 3:
+            continue
+        c1, d1 = _line_fit(points[leg1])
+        c2, d2 = _line_fit(points[leg2])
+        turn = math.degrees(math.acos(float(np.clip(d1 @ d2, -1.0, 1.0))))
+        if turn < angle_deg:
+            continue
+        cp.append(_closest_between_lines(c1, d1, c2, d2))
+        ct.append(t[i])
+    return np.asarray(ct, np.float64), np.asarray(cp, np.float64).reshape(-1, 3)
+
+
+def _fit_piece(t: np.ndarray, pts: np.ndarray, w: np.ndarray, lam: float):  # noqa: ANN202 - BSpline
+    if len(t) >= 5:
+        return make_smoothing_spline(t, pts, w=w, lam=lam, axis=0)
+    # too few points for a cubic smoothing spline: straight line through the ends
+
+    class _Line:
+        def __init__(self, t0: float, t1: float, p0: np.ndarray, p1: np.ndarray) -> None:
+            self.t0, self.dt, self.p0, self.dp = t0, max(t1 - t0, 1e-9), p0, p1 - p0
+
+        def __call__(self, tt: np.ndarray, nu: int = 0) -> np.ndarray:
+            tt = np.asarray(tt, np.float64)
+            if nu == 1:
+                return np.broadcast_to(self.dp / self.dt, tt.shape + (3,)).copy()
+            return self.p0 + ((tt - self.t0) / self.dt)[..., None] * self.dp
+
+    return _Line(t[0], t[-1], pts[0], pts[-1])
+
+
+def _resample_piece(spline, t0: float, t1: float, s0: float, step: float,  # noqa: ANN001
+                    dense_mm: float = 0.05) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Points, tangents and arc lengths every ``step`` of arc length (end included)."""
+    n = max(3, int(math.ceil((t1 - t0) / dense_mm)) + 1)
+    tt = np.linspace(t0, t1, n)
+    pp = spline(tt)
+    sd = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(pp, axis=0), axis=1))])
+    L = sd[-1]
+    first = math.ceil(s0 / step - 1e-9) * step - s0  # continue the global step grid
+    sl = np.arange(first, L, step) if L > first else np.zeros(0)
+    sl = np.concatenate([[0.0], sl, [L]])
+    sl = np.unique(np.round(sl, 9))
+    ts = np.interp(sl, sd, tt)
+    pts = spline(ts)
+    der = spline(ts, 1)
+    tan = der / np.maximum(np.linalg.norm(der, axis=1, keepdims=True), 1e-12)
+    return pts, tan, s0 + sl
+
+
+def fit_path(
+    points: np.ndarray,
+    *,
+    normal: object | None = None,
+    confidence: np.ndarray | None = None,
+    step_mm: float | None = None,
+    smoothing: float | None = None,
+    corner_angle_deg: float | None = None,
+    corner_scale_mm: float | None = None,
+    corner_fit_mm: float | None = None,
+    corner_exclude_mm: float | None = None,
+    min_length_mm: float | None = None,
+    direction: object | None = None,
+    source: str = "coarse",
+    config: object | None = None,
+) -> SeamPath:
+    """Fit the seam path through ordered seam points and resample it.
+
+    Args:
+        points: (N, 3) seam points ordered along the seam, mm (N >= 2).
+        normal: (3,) or (N, 3) unit joint normal(s) out of the material
+            (default +Z).
+        confidence: (N,) per-point confidence in [0, 1] (default 1).
+        step_mm: Arc-length step of the output, mm (1).
+        smoothing: The factor ``m`` in (0, 1]; None = the paper's
+            ``1 / (1 + h^3 / 6)`` with ``h`` the mean point spacing.
+        corner_angle_deg: Least turning angle of a sharp corner, degrees (20);
+            None in a config keeps the default, 180 or more disables corners.
+        corner_scale_mm: Chord length of the turning-angle test, mm (5).
+        corner_fit_mm: Leg length of the corner line fits, mm (10).
+        corner_exclude_mm: Points this close to a corner are not fitted, mm (1.5).
+        min_length_mm: Shorter paths raise :class:`SeamTooShortError` (20).
+        direction: (3,) the path runs so that its end minus start has a
+            non-negative component along this (None = as given).
+        source: ``SeamPath.source``.
+        config: Optional object whose attributes of the same names give the
+            defaults (e.g. the application's ``PathConfig``).
+
+    Returns:
+        The :class:`~pointcloud.types.SeamPath` (``corner_indices`` index its
+        points; ``info`` holds ``m``, ``lam``, ``h_mm``, ``corners``).
+    """
+    t_start = time.perf_counter()
+    defaults = dict(step_mm=1.0, smoothing=None, corner_angle_deg=20.0, corner_scale_mm=5.0, corner_fit_mm=10.0,
+                    corner_exclude_mm=1.5, min_length_mm=20.0, direction=None)
+    kw = dict(defaults)
+    if config is not None:
+        for k in defaults:
+            if hasattr(config, k):
+                kw[k] = getattr(config, k)
+    given = dict(step_mm=step_mm, smoothing=smoothing, corner_angle_deg=corner_angle_deg,
+                 corner_scale_mm=corner_scale_mm, corner_fit_mm=corner_fit_mm, corner_exclude_mm=corner_exclude_mm,
+                 min_length_mm=min_length_mm, direction=direction)
+    kw.update({k: v for k, v in given.items() if v is not None})
+    P = check_points(points, name="seam points", min_count=2)
+    if not kw["step_mm"] > 0:
+        raise ValueError(f"step_mm must be > 0, got {kw['step_mm']}")
+    N = len(P)
+    nrm = np.array([0.0, 0.0, 1.0]) if normal is None else np.asarray(normal, np.float64)
+    if nrm.shape not in ((3,), (N, 3)):
+        raise ValueError(f"normal must have shape (3,) or ({N}, 3), got {nrm.shape}")
+    nrm = np.broadcast_to(nrm, (N, 3)).astype(np.float64)
+    conf = np.ones(N) if confidence is None else np.asarray(confidence, np.float64).reshape(-1)
+    if conf.shape != (N,):
+        raise ValueError(f"confidence must have shape ({N},), got {conf.shape}")
+    if kw["direction"] is not None:
+        dvec = np.asarray(kw["direction"], np.float64)
+        if (P[-1] - P[0]) @ dvec < 0:
+            P, nrm, conf = P[::-1].copy(), nrm[::-1].copy(), conf[::-1].copy()
+    t = chord_parameter(P)
+    if t[-1] < kw["min_length_mm"]:
+        raise SeamTooShortError(f"seam is {t[-1]:.1f} mm long, shorter than the minimum {kw['min_length_mm']} mm")
+    h = float(t[-1] / max(N - 1, 1))
+    m = float(kw["smoothing"]) if kw["smoothing"] is not None else paper_smoothing(h)
+    lam = smoothing_lambda(m)
+    if kw["corner_angle_deg"] < 180.0:
+        ct, cp = detect_corners(P, t, angle_deg=kw["corner_angle_deg"], scale_mm=kw["corner_scale_mm"],
+                                fit_mm=kw["corner_fit_mm"], exclude_mm=kw["corner_exclude_mm"])
+    else:
+        ct, cp = np.zeros(0), np.zeros((0, 3))
+    # pieces between corners, each anchored at its corners
+    bounds = np.concatenate([[t[0] - 1.0], ct, [t[-1] + 1.0]])
+    w_anchor = 1e3 * max(1.0, float(N) / 50.0)
+    out_p, out_t, out_s, corner_idx = [], [], [], []
+    s_acc = 0.0
+    for k in range(len(bounds) - 1):
+        a, b = bounds[k], bounds[k + 1]
+        sel = (t > a + (kw["corner_exclude_mm"] if k > 0 else 0.0)) & (t < b - (kw["corner_exclude_mm"] if k + 1 < len(bounds) - 1 else 0.0))
+        tp, pp, wp = t[sel], P[sel], np.ones(int(sel.sum()))
+        if k > 0:
+            tp, pp, wp = np.concatenate([[ct[k - 1]], tp]), np.concatenate([cp[k - 1:k], pp]), np.concatenate([[w_anchor], wp])
+        if k + 1 < len(bounds) - 1:
+            tp, pp, wp = np.concatenate([tp, [ct[k]]]), np.concatenate([pp, cp[k:k + 1]]), np.concatenate([wp, [w_anchor]])
+        if len(tp) < 2:
+            continue
+        spline = _fit_piece(tp, pp, wp, lam)
+        pts, tan, sl = _resample_piece(spline, tp[0], tp[-1], s_acc, kw["step_mm"])
+        if out_p:
+            # the corner is the last point of the previous piece: merge tangents, skip the duplicate
+            corner_idx.append(sum(len(x) for x in out_p) - 1)
+            prev = out_t[-1][-1]
+            mt = prev + tan[0]
+            out_t[-1][-1] = mt / max(np.linalg.norm(mt), 1e-12)
+            pts, tan, sl = pts[1:], tan[1:], sl[1:]
+        out_p.append(pts)
+        out_t.append(tan)
+        out_s.append(sl)
+        s_acc = float(sl[-1]) if len(sl) else s_acc
+    pts = np.concatenate(out_p)
+    tan = np.concatenate(out_t)
+    s = np.concatenate(out_s)
+    s = s - s[0]
+    # joint normal and confidence along the path (nearest input sample by chord parameter)
+    frac = s / max(s[-1], 1e-12) * t[-1]  # output arc length -> input chord parameter
+    n_out = np.stack([np.interp(frac, t, nrm[:, k]) for k in range(3)], axis=1)
+    n_out -= np.einsum("ij,ij->i", n_out, tan)[:, None] * tan
+    n_out /= np.maximum(np.linalg.norm(n_out, axis=1, keepdims=True), 1e-12)
+    c_out = np.clip(np.interp(frac, t, conf), 0.0, 1.0)
+    if s[-1] < kw["min_length_mm"]:
+        raise SeamTooShortError(f"seam is {s[-1]:.1f} mm long, shorter than the minimum {kw['min_length_mm']} mm")
+    info = {"m": m, "lam": lam, "h_mm": h, "input_points": N, "corners": len(corner_idx),
+            "corner_points": cp.tolist(), "time_s": time.perf_counter() - t_start}
+    return SeamPath(
+        points_base=pts, tangents_base=tan, arc_length_mm=s, normals_base=n_out, confidence=c_out,
+        source=source, corner_indices=np.asarray(corner_idx, np.int64), info=info,
+    )

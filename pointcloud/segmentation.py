@@ -1,0 +1,456 @@
+"""Plate / groove segmentation of a pre-processed cloud (seed 002, section III.B).
+
+1. **Planes.** RANSAC planes are peeled off a seeded random subset of the cloud
+   one after another (open3d ``segment_plane`` with its adaptive stopping rule,
+   then least-squares refits on the subset's points within the inlier band),
+   until the next plane holds less than ``min_plane_fraction`` of the points.
+2. **Backing table.** A plane with (almost) nothing below it and a good part of
+   the cloud above it is the support the part rests on; its points - also the
+   strip seen through a root gap - are labelled ``other`` and never join the
+   groove.
+3. **Joint type.** The largest remaining plane is the main plate G. With
+   ``joint='auto'``, a second large plane at 45-135 degrees to G that meets G
+   along a line both planes reach is a fillet (T-joint) web; otherwise the joint
+   is a butt joint.
+4. **Groove (butt joints).** The points more than ``groove_min_depth_mm`` below
+   G (eq. 1 with the unit-normal plane) are clustered by voxel connectivity
+   (26-neighbourhood of ``cluster_cell_mm`` voxels, a DBSCAN-like grid flood
+   fill). Clusters that are too small, too short or too thin (the one-voxel
+   "curtains" of flying pixels along plate edges) are stray; the largest valid
+   cluster is the groove, joined by valid clusters within ``merge_gap_mm`` of
+   it (a groove split by a dropout).
+5. **Fillet joints.** Two plate planes (``plane`` is the one with more points,
+   ``plane2`` the other: flange and web are not told apart, the seam does not
+   need it), their intersection line, and the points of both planes within
+   ``fillet_band_mm`` of the line as seam candidates.
+
+Planes are ``(nx, ny, nz, d)`` with ``n . p + d = 0``, unit ``n`` pointing out of
+the material toward the sensor (``up``).
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import time
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.sparse import coo_matrix
+from scipy.sparse.csgraph import connected_components
+from scipy.spatial import cKDTree
+
+from pointcloud.errors import CloudTooSmallError, NoGrooveError, NoPlaneError
+from pointcloud.types import LABEL_GROOVE, LABEL_OTHER, LABEL_PLATE, LABEL_REJECTED, LABEL_SEAM, Segmentation
+from structured_light._open3d import o3d
+from structured_light.checks import check_points
+
+log = logging.getLogger(__name__)
+
+
+@dataclass(frozen=True)
+class PlaneModel:
+    """One RANSAC plane.
+
+    Attributes:
+        plane: (4,) ``(nx, ny, nz, d)``, unit normal toward ``up``, mm.
+        inliers: (N,) bool, within the inlier band of the refitted plane.
+        inlier_ratio: Inliers / points the plane was fitted to.
+        iterations: RANSAC iterations the adaptive rule needs for this ratio.
+        rms_mm: RMS distance of the inliers to the plane, mm.
+    """
+
+    plane: np.ndarray
+    inliers: np.ndarray
+    inlier_ratio: float
+    iterations: int
+    rms_mm: float
+
+
+def check_plane(plane: object, *, name: str = "plane") -> np.ndarray:
+    """Return ``plane`` as a (4,) float64 array with a unit normal, or raise ``ValueError``."""
+    arr = np.asarray(plane, dtype=np.float64).reshape(-1)
+    if arr.shape != (4,) or not np.all(np.isfinite(arr)):
+        raise ValueError(f"{name} must be 4 finite numbers (nx, ny, nz, d), got {arr.tolist()}")
+    n = np.linalg.norm(arr[:3])
+    if not abs(n - 1.0) < 1e-6:
+        raise ValueError(f"{name} normal must be unit length, got |n| = {n:.6f}")
+    return arr
+
+
+def signed_distance(points: np.ndarray, plane: np.ndarray) -> np.ndarray:
+    """(N,) signed distance to the plane, mm (positive on the normal's side)."""
+    return points @ plane[:3] + plane[3]
+
+
+def ransac_iterations(inlier_ratio: float, probability: float, sample: int = 3) -> int:
+    """Iterations for ``probability`` of drawing one all-inlier sample (the adaptive RANSAC rule)."""
+    w = float(np.clip(inlier_ratio, 1e-6, 1.0 - 1e-12))
+    return int(math.ceil(math.log(1.0 - probability) / math.log(1.0 - w**sample)))
+
+
+def _lsq_plane(points: np.ndarray, up: np.ndarray) -> np.ndarray:
+    c = points.mean(axis=0)
+    q = points - c
+    cov = q.T @ q
+    _, vec = np.linalg.eigh(cov)
+    n = vec[:, 0]
+    if n @ up < 0:
+        n = -n
+    return np.concatenate([n, [-float(n @ c)]])
+
+
+def fit_plane_ransac(
+    points: np.ndarray,
+    *,
+    inlier_mm: float = 0.3,
+    seed: int = 0,
+    probability: float = 0.9999,
+    max_iterations: int = 1000,
+    sample_size: int = 20000,
+    refine_iterations: int = 2,
+    up: object = (0.0, 0.0, 1.0),
+) -> PlaneModel:
+    """Fit one plane: open3d RANSAC on a seeded subset, then least squares on the inliers.
+
+    Args:
+        points: (N, 3) points, mm.
+        inlier_mm: Inlier band half-width, mm.
+        seed: Seed of the subset and of open3d's RANSAC.
+        probability: Success probability of the adaptive stopping rule.
+        max_iterations: Upper bound of RANSAC iterations.
+        sample_size: Points of the random subset RANSAC scores on.
+        refine_iterations: Least-squares refits (inliers re-selected each time).
+        up: (3,) the normal is oriented toward this direction.
+
+    Returns:
+        The :class:`PlaneModel` (inliers over all ``points``).
+    """
+    P = check_points(points, name="plane points", min_count=3)
+    up_v = np.asarray(up, np.float64)
+    rng = np.random.default_rng(seed)
+    sub = P if len(P) <= sample_size else P[np.sort(rng.choice(len(P), sample_size, replace=False))]
+    o3d.utility.random.seed(int(seed) % (2**31))
+    pc = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(sub))
+    model, inl = pc.segment_plane(float(inlier_mm), 3, int(max_iterations), float(probability))
+    plane = np.asarray(model, np.float64)
+    plane /= np.linalg.norm(plane[:3])
+    if plane[:3] @ up_v < 0:
+        plane = -plane
+    ratio_sub = len(inl) / max(len(sub), 1)
+    for _ in range(max(0, refine_iterations)):
+        mask = np.abs(signed_distance(P, plane)) <= inlier_mm
+        if mask.sum() < 3:
+            break
+        plane = _lsq_plane(P[mask], up_v)
+    dist = signed_distance(P, plane)
+    mask = np.abs(dist) <= inlier_mm
+    rms = float(np.sqrt(np.mean(dist[mask] ** 2))) if mask.any() else float("nan")
+    return PlaneModel(
+        plane=plane,
+        inliers=mask,
+        inlier_ratio=float(mask.mean()),
+        iterations=min(ransac_iterations(ratio_sub, probability), int(max_iterations)),
+        rms_mm=rms,
+    )
+
+
+def voxel_clusters(points: np.ndarray, cell_mm: float) -> np.ndarray:
+    """(N,) int cluster id per point: connected components of occupied voxels (26-neighbourhood)."""
+    if len(points) == 0:
+        return np.zeros(0, np.int64)
+    cell = np.floor((points - points.min(axis=0)) / cell_mm).astype(np.int64) + 1
+    dims = cell.max(axis=0) + 2
+    key = (cell[:, 0] * dims[1] + cell[:, 1]) * dims[2] + cell[:, 2]
+    ukey, inv = np.unique(key, return_inverse=True)
+    rows, cols = [np.arange(len(ukey))], [np.arange(len(ukey))]
+    for dx in (0, 1):
+        for dy in (-1, 0, 1):
+            for dz in (-1, 0, 1):
+                if dx == 0 and (dy < 0 or (dy == 0 and dz <= 0)):
+                    continue  # the 13 forward offsets
+                nk = ukey + (dx * dims[1] + dy) * dims[2] + dz
+                pos = np.minimum(np.searchsorted(ukey, nk), len(ukey) - 1)
+                hit = ukey[pos] == nk
+                rows.append(np.flatnonzero(hit))
+                cols.append(pos[hit])
+    r, c = np.concatenate(rows), np.concatenate(cols)
+    g = coo_matrix((np.ones(len(r), np.int8), (r, c)), shape=(len(ukey), len(ukey)))
+    _, lab = connected_components(g, directed=False)
+    return lab[inv].astype(np.int64)
+
+
+def _plane_basis(n: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    a = np.array([1.0, 0.0, 0.0]) if abs(n[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
+    e1 = np.cross(n, a)
+    e1 /= np.linalg.norm(e1)
+    return e1, np.cross(n, e1)
+
+
+def _cluster_shapes(points: np.ndarray, lab: np.ndarray, normal: np.ndarray, cell_mm: float) -> dict[str, np.ndarray]:
+    """Per cluster: point count, in-plane length (principal extent) and mean width, mm."""
+    k = int(lab.max()) + 1
+    count = np.bincount(lab, minlength=k)
+    e1, e2 = _plane_basis(normal)
+    uv = np.stack([points @ e1, points @ e2], axis=1)
+    cnt = np.maximum(count, 1).astype(np.float64)
+    mean = np.stack([np.bincount(lab, uv[:, j], k) / cnt for j in range(2)], axis=1)
+    q = uv - mean[lab]
+    sxx = np.bincount(lab, q[:, 0] ** 2, k) / cnt
+    syy = np.bincount(lab, q[:, 1] ** 2, k) / cnt
+    sxy = np.bincount(lab, q[:, 0] * q[:, 1], k) / cnt
+    # principal direction per cluster (2x2 eigenvector, closed form)
+    ang = 0.5 * np.arctan2(2 * sxy, sxx - syy)
+    d = np.stack([np.cos(ang), np.sin(ang)], axis=1)
+    s = np.einsum("ij,ij->i", q, d[lab])
+    lo = np.full(k, np.inf)
+    hi = np.full(k, -np.inf)
+    np.minimum.at(lo, lab, s)
+    np.maximum.at(hi, lab, s)
+    length = np.where(count > 0, hi - lo, 0.0)
+    # occupied in-plane cells per cluster -> mean width = area / length
+    cell2 = np.floor(uv / cell_mm).astype(np.int64)
+    cell2 -= cell2.min(axis=0)
+    span = int(cell2[:, 0].max() + 1) * int(cell2[:, 1].max() + 1)
+    ukey = np.unique(lab * span + cell2[:, 0] * int(cell2[:, 1].max() + 1) + cell2[:, 1])
+    area_cells = np.bincount(ukey // span, minlength=k)
+    width = area_cells * cell_mm**2 / np.maximum(length, cell_mm)
+    return {"count": count, "length": length, "width": width, "uv": uv}
+
+
+def plane_intersection(p1: np.ndarray, p2: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Line where two planes meet: ``(point (3,), unit direction (3,))``."""
+    n1, n2 = p1[:3], p2[:3]
+    d = np.cross(n1, n2)
+    nd = np.linalg.norm(d)
+    if nd < 1e-9:
+        raise ValueError("the two planes are parallel")
+    d /= nd
+    A = np.stack([n1, n2, d])
+    x = np.linalg.solve(A, np.array([-p1[3], -p2[3], 0.0]))
+    return x, d
+
+
+def line_distance(points: np.ndarray, origin: np.ndarray, direction: np.ndarray) -> np.ndarray:
+    """(N,) distance of points to a line, mm."""
+    q = points - origin
+    return np.linalg.norm(q - np.outer(q @ direction, direction), axis=1)
+
+
+def segment_cloud(
+    points: np.ndarray,
+    *,
+    up: object = (0.0, 0.0, 1.0),
+    seed: int = 0,
+    plane_inlier_mm: float = 0.3,
+    ransac_probability: float = 0.9999,
+    ransac_max_iterations: int = 1000,
+    ransac_sample: int = 30000,
+    ransac_score_points: int = 5000,
+    min_plane_fraction: float = 0.08,
+    max_planes: int = 4,
+    table_margin_mm: float = 2.0,
+    table_max_below: float = 0.01,
+    joint: str = "auto",
+    fillet_min_angle_deg: float = 45.0,
+    fillet_min_ratio: float = 0.3,
+    fillet_band_mm: float = 2.0,
+    groove_min_depth_mm: float = 0.8,
+    cluster_cell_mm: float = 1.0,
+    min_groove_points: int = 200,
+    min_groove_length_mm: float = 10.0,
+    min_groove_width_mm: float = 1.5,
+    merge_gap_mm: float = 15.0,
+    min_points: int = 500,
+) -> Segmentation:
+    """Segment plate, groove (or fillet web), backing table and strays.
+
+    Args:
+        points: (N, 3) pre-processed cloud, mm.
+        up: (3,) direction toward the sensor.
+        seed: RANSAC seed.
+        plane_inlier_mm: Inlier band of the planes, mm.
+        ransac_probability: Adaptive RANSAC success probability.
+        ransac_max_iterations: Upper bound of RANSAC iterations per plane.
+        ransac_sample: Size of the seeded random subset the planes are peeled
+            from (refits and fractions); labels use every point.
+        ransac_score_points: Points RANSAC scores its hypotheses on.
+        min_plane_fraction: A plane needs this fraction of all points.
+        max_planes: Planes peeled at most.
+        table_margin_mm: Distance below a plane that counts as "below".
+        table_max_below: A plane with at most this fraction below it (and 10% above)
+            is the backing table.
+        joint: ``auto``, ``butt`` or ``fillet``.
+        fillet_min_angle_deg: Least angle between flange and web normals.
+        fillet_min_ratio: Web inliers relative to flange inliers, at least.
+        fillet_band_mm: Points of either fillet plane this close to their
+            intersection line are seam candidates.
+        groove_min_depth_mm: Groove points lie at least this far below the plate, mm.
+        cluster_cell_mm: Voxel size of the groove clustering, mm.
+        min_groove_points: A groove cluster needs this many points.
+        min_groove_length_mm: ... this in-plane length, mm.
+        min_groove_width_mm: ... this mean in-plane width, mm.
+        merge_gap_mm: Valid clusters this close to the groove join it, mm.
+        min_points: Fewer input points raise :class:`CloudTooSmallError`.
+
+    Returns:
+        The :class:`~pointcloud.types.Segmentation`; ``info`` holds the planes,
+        the table, counts and timings.
+
+    Raises:
+        CloudTooSmallError, NoPlaneError, NoGrooveError.
+    """
+    t0 = time.perf_counter()
+    P = check_points(points, name="segmentation points")
+    if len(P) < min_points:
+        raise CloudTooSmallError(f"the cloud has {len(P)} points after pre-processing; at least {min_points} are needed")
+    if joint not in ("auto", "butt", "fillet"):
+        raise ValueError(f"joint must be 'auto', 'butt' or 'fillet', got {joint!r}")
+    up_v = np.asarray(up, np.float64)
+    up_v = up_v / np.linalg.norm(up_v)
+    N = len(P)
+    # plane peeling on a seeded subset: enough for the plane and the fractions,
+    # and independent of the cloud size
+    rng = np.random.default_rng(seed)
+    S = P if N <= ransac_sample else P[np.sort(rng.choice(N, ransac_sample, replace=False))]
+    remaining = np.ones(len(S), bool)
+    planes: list[dict] = []
+    for k in range(max_planes):
+        idx = np.flatnonzero(remaining)
+        if len(idx) < max(3, min_plane_fraction * len(S)):
+            break
+        pm = fit_plane_ransac(
+            S[idx], inlier_mm=plane_inlier_mm, seed=seed + 7919 * k, probability=ransac_probability,
+            max_iterations=ransac_max_iterations, sample_size=ransac_score_points, up=up_v,
+        )
+        s_all = signed_distance(S, pm.plane)
+        inl = (np.abs(s_all) <= plane_inlier_mm) & remaining
+        n_inl = int(inl.sum())
+        if n_inl < min_plane_fraction * len(S):
+            break
+        below = float(np.mean(s_all < -table_margin_mm))
+        above = float(np.mean(s_all > table_margin_mm))
+        planes.append({"model": pm, "inliers": inl, "n": n_inl, "below": below, "above": above})
+        remaining &= np.abs(s_all) > 2.0 * plane_inlier_mm
+    if not planes:
+        raise NoPlaneError(f"no dominant plane: no plane holds {min_plane_fraction:.0%} of the {N} points")
+    table = [p for p in planes if p["below"] <= table_max_below and p["above"] >= 0.1]
+    table_plane = max(table, key=lambda p: p["above"]) if table else None
+    cands = sorted((p for p in planes if p is not table_plane), key=lambda p: -p["n"])
+    if not cands:
+        raise NoPlaneError(
+            f"no dominant plate plane: the only large plane ({planes[0]['n'] / len(S):.0%} of the points) "
+            "is the backing table"
+        )
+    main = cands[0]
+    plane = main["model"].plane
+    s_main = signed_distance(P, plane)
+    main_inl = np.abs(s_main) <= plane_inlier_mm
+    depth = -s_main
+    labels = np.full(N, LABEL_OTHER, np.int8)
+    not_table = np.ones(N, bool)
+    if table_plane is not None:
+        s_t = signed_distance(P, table_plane["model"].plane)
+        not_table = s_t > 2.0 * plane_inlier_mm
+    info: dict = {
+        "planes": [
+            {"plane": p["model"].plane.tolist(), "fraction": p["n"] / len(S), "below": p["below"],
+             "above": p["above"], "iterations": p["model"].iterations, "rms_mm": p["model"].rms_mm}
+            for p in planes
+        ],
+        "table_plane": None if table_plane is None else table_plane["model"].plane.tolist(),
+        "plane_inlier_ratio": float(main_inl.mean()),
+        "ransac_iterations": main["model"].iterations,
+        "plane_rms_mm": main["model"].rms_mm,
+        "points": N,
+    }
+
+    # ---------------------------------------------------------- fillet?
+    web = None
+    if joint in ("auto", "fillet"):
+        for p in cands[1:]:
+            n2 = p["model"].plane[:3]
+            ang = math.degrees(math.acos(float(np.clip(abs(plane[:3] @ n2), 0.0, 1.0))))
+            if ang < fillet_min_angle_deg or p["n"] < fillet_min_ratio * main["n"]:
+                continue
+            o, d = plane_intersection(plane, p["model"].plane)
+            near1 = (line_distance(S[main["inliers"]], o, d) <= fillet_band_mm).sum()
+            near2 = (line_distance(S[p["inliers"]], o, d) <= fillet_band_mm).sum()
+            if min(near1, near2) >= 20:
+                web = p
+                break
+        if joint == "fillet" and web is None:
+            raise NoGrooveError("no fillet web: no second plate plane at 45-135 degrees meets the main plate")
+    if web is not None:
+        plane2 = web["model"].plane
+        o, d = plane_intersection(plane, plane2)
+        web_inl = np.abs(signed_distance(P, plane2)) <= plane_inlier_mm
+        labels[main_inl & not_table] = LABEL_PLATE
+        near = (main_inl | web_inl) & not_table
+        ni = np.flatnonzero(near)
+        near[ni[line_distance(P[ni], o, d) > fillet_band_mm]] = False
+        labels[near] = LABEL_SEAM
+        info.update(
+            joint="fillet", line_point=o.tolist(), line_direction=d.tolist(), web_inliers=int(web_inl.sum()),
+            seam_candidates=int(near.sum()), time_s=time.perf_counter() - t0,
+        )
+        return Segmentation(labels=labels, plane=plane, joint="fillet", plane2=plane2, depth_mm=depth, info=info)
+
+    # ------------------------------------------------------- butt groove
+    labels[(np.abs(s_main) <= groove_min_depth_mm) & not_table] = LABEL_PLATE
+    cand = np.flatnonzero((depth > groove_min_depth_mm) & not_table)
+    if len(cand) < min_groove_points:
+        raise NoGrooveError(
+            f"no groove: only {len(cand)} points lie more than {groove_min_depth_mm} mm below the plate plane "
+            f"(need {min_groove_points})"
+        )
+    lab = voxel_clusters(P[cand], cluster_cell_mm)
+    sh = _cluster_shapes(P[cand], lab, plane[:3], cluster_cell_mm)
+    valid = (sh["count"] >= min_groove_points) & (sh["length"] >= min_groove_length_mm) & (
+        sh["width"] >= min_groove_width_mm
+    )
+    if not np.any(valid):
+        big = int(np.argmax(sh["count"]))
+        raise NoGrooveError(
+            f"no groove: the largest cluster below the plate has {sh['count'][big]} points, "
+            f"{sh['length'][big]:.1f} mm long and {sh['width'][big]:.1f} mm wide (need {min_groove_points} points, "
+            f"{min_groove_length_mm} mm, {min_groove_width_mm} mm)"
+        )
+    order = np.flatnonzero(valid)[np.argsort(-sh["count"][valid], kind="stable")]
+    chosen = [int(order[0])]
+    uv = sh["uv"]
+    tree = cKDTree(uv[lab == chosen[0]][:: max(1, int(sh["count"][chosen[0]] // 5000))])
+    for c in order[1:]:
+        pts_c = uv[lab == c][:: max(1, int(sh["count"][c] // 500))]
+        dmin, _ = tree.query(pts_c, k=1)
+        if float(dmin.min()) <= merge_gap_mm:
+            chosen.append(int(c))
+    groove_mask = np.zeros(N, bool)
+    groove_mask[cand[np.isin(lab, chosen)]] = True
+    labels[groove_mask] = LABEL_GROOVE
+    stray = np.zeros(N, bool)
+    stray[cand[~np.isin(lab, chosen)]] = True
+    info.update(
+        joint="butt",
+        groove_points=int(groove_mask.sum()),
+        groove_clusters=len(chosen),
+        stray_clusters=int(len(sh["count"]) - len(chosen)),
+        stray_points=int(stray.sum()),
+        table_points=int((~not_table).sum()),
+        time_s=time.perf_counter() - t0,
+    )
+    return Segmentation(labels=labels, plane=plane, joint="butt", plane2=None, depth_mm=depth, info=info)
+
+
+__all__ = [
+    "LABEL_REJECTED",
+    "PlaneModel",
+    "check_plane",
+    "fit_plane_ransac",
+    "line_distance",
+    "plane_intersection",
+    "ransac_iterations",
+    "segment_cloud",
+    "signed_distance",
+    "voxel_clusters",
+]
