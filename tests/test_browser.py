@@ -7,7 +7,6 @@ from __future__ import annotations
 
 import io
 import os
-import shutil
 import time
 import zipfile
 from pathlib import Path
@@ -113,6 +112,7 @@ def test_viewer_in_chromium(browser, viewer_results, tmp_path):
         # the 3D view shows something in its centre
         # hide the software-WebGL notice and the download notices (clicking them away races their animation)
         page.add_style_tag(content=".mantine-Notification-root { display: none !important; }")
+        page.mouse.move(5, 795)  # no tooltip of the last button
         panel = 400
         blank = True
         for _ in range(40):  # software WebGL takes a moment for the first frames
@@ -127,12 +127,13 @@ def test_viewer_in_chromium(browser, viewer_results, tmp_path):
         shot.write_bytes(png)
         assert not blank, f"the centre of the view is blank (screenshot {shot})"
         if os.environ.get("GLOBALLOCAL_UPDATE_SCREENSHOT"):
+            from PIL import Image
+
             time.sleep(1.0)
             page.screenshot(path=str(tmp_path / "full.png"))
-            img = cv2.imread(str(tmp_path / "full.png"))
-            small = cv2.resize(img, (960, 600), interpolation=cv2.INTER_AREA)
-            cv2.imwrite(str(tmp_path / "small.png"), small, [cv2.IMWRITE_PNG_COMPRESSION, 9])
-            shutil.copyfile(tmp_path / "small.png", ROOT / "docs" / "viewer.png")
+            img = Image.open(tmp_path / "full.png").convert("RGB").resize((960, 600), Image.Resampling.LANCZOS)
+            img = img.quantize(colors=256, method=Image.Quantize.FASTOCTREE, dither=Image.Dither.NONE)
+            img.save(ROOT / "docs" / "viewer.png", optimize=True)  # ~50 kB
         page.close()
     finally:
         app.stop()

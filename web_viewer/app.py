@@ -492,7 +492,7 @@ class ViewerApp:
         # seen from the front (-Y) and above; the target sits right of the part's
         # centre so the part stays clear of the control panel on the right
         c = c + np.array([0.18 * ext, 0.0, 0.0])
-        eye = c + ext * np.array([0.1, -0.95, 0.85])
+        eye = c + ext * np.array([0.08, -0.75, 0.68])
         cam = self.server.initial_camera
         cam.look_at = tuple(map(float, c))
         cam.position = tuple(map(float, eye))
