@@ -1,0 +1,300 @@
+"""Local fine positioning: rescan the coarse path with the line laser and fuse a fine path.
+
+``refine_path(coarse, scanner, cfg_section=...)`` plans sensor poses along the
+coarse path (structured_light.laser.plan_rescan), takes one stripe frame per
+station from the scanner (simulated or recorded), processes each frame
+(structured_light.stripe), triangulates the feature points into the base frame
+(structured_light.laser.measure_frame), measures the groove cross-section per
+frame and fuses everything into the fine :class:`~pointcloud.types.SeamPath`
+(pointcloud.fusion).
+
+``simulated_scanner_for(capture, cfg)`` builds the simulated scanner from a
+capture set's ground truth (mesh, table height, seam) - the virtual rig's local
+sensor. ``coarse_from_truth`` makes a coarse path from a truth seam with a known
+smooth error, for benchmarks and tests.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import time
+from collections.abc import Callable
+
+import numpy as np
+
+from globallocal.config import RefineConfig
+from pointcloud.fusion import (
+    GROOVE_KEYS,
+    FusionConfig,
+    fuse_seam_points,
+    groove_geometry,
+    project_to_polyline,
+)
+from pointcloud.types import SeamPath
+from structured_light.laser import (
+    FrameMeasurement,
+    LaserScanner,
+    LaserSensor,
+    RecordedLaserScanner,
+    RescanPlan,
+    SimulatedLaserScanner,
+    WeldingNoise,
+    get_laser_sensor,
+    measure_frame,
+    plan_rescan,
+)
+from structured_light.stripe import process_stripe
+
+log = logging.getLogger(__name__)
+
+
+def _joint_of(coarse: SeamPath, cfg: RefineConfig, joint: str | None) -> str:
+    if joint:
+        return joint
+    if cfg.joint != "auto":
+        return cfg.joint
+    j = coarse.info.get("joint") if isinstance(coarse.info, dict) else None
+    return str(j) if j in ("butt", "fillet") else "auto"
+
+
+def refine_path(
+    coarse: SeamPath,
+    scanner: LaserScanner,
+    *,
+    cfg_section: RefineConfig | None = None,
+    joint: str | None = None,
+    sensor: LaserSensor | None = None,
+    plan: RescanPlan | None = None,
+    progress: Callable[[int], None] | None = None,
+) -> tuple[SeamPath, dict]:
+    """Rescan along the coarse path and fuse the fine path.
+
+    Args:
+        coarse: The coarse seam path.
+        scanner: A :class:`~structured_light.laser.LaserScanner` (simulated or recorded).
+        cfg_section: The ``refine`` configuration section.
+        joint: ``butt`` or ``fillet`` (overrides the config; default: the
+            config, else ``coarse.info['joint']``, else decided per frame).
+        sensor: Calibration to triangulate with (default: ``scanner.sensor``).
+        plan: A ready rescan plan (default: planned from ``coarse``).
+        progress: Called with 1 after each frame.
+
+    Returns:
+        ``(fine, stats)``. ``stats``: ``frames_planned``, ``frames_scanned``,
+        ``frames_with_point``, ``frames_used``, ``frames_rejected_low_confidence``,
+        ``frames_rejected_outlier``, ``rejected_frames`` (list of ``{index,
+        reason, confidence, flags}``), ``stripe_ms`` (per frame), ``stripe_ms_median``,
+        ``stripe_ms_max``, ``joint``, ``timings_s`` (``plan``, ``scan``, ``stripe``,
+        ``fusion``, ``rescan`` = total), ``per_frame`` (index, station_mm, ok,
+        confidence, flags, root_base).
+
+    Raises:
+        ValueError: a coarse path too short to plan, a scanner that yields no
+            frames, or too few usable frames to fit a path.
+    """
+    cfg = cfg_section or RefineConfig()
+    t_all = time.perf_counter()
+    sensor = sensor or scanner.sensor
+    t0 = time.perf_counter()
+    if plan is None:
+        plan = plan_rescan(coarse, sensor=sensor, step_mm=cfg.step_mm, standoff_mm=cfg.standoff_mm,
+                           end_margin_mm=cfg.end_margin_mm)
+    t_plan = time.perf_counter() - t0
+    jt = _joint_of(coarse, cfg, joint)
+    scfg = sensor.stripe_config(joint=jt)
+    meas: list[FrameMeasurement] = []
+    stripe_ms: list[float] = []
+    t_scan = 0.0
+    t_stripe = 0.0
+    it = scanner.scan(plan)
+    while True:
+        ts = time.perf_counter()
+        try:
+            frame = next(it)
+        except StopIteration:
+            break
+        t_scan += time.perf_counter() - ts
+        ts = time.perf_counter()
+        res = process_stripe(frame.image, scfg, camera=sensor.camera, triangulator=sensor)
+        m = measure_frame(res, sensor, frame.T_base_flange, index=frame.index, station_mm=frame.station_mm)
+        t_stripe += time.perf_counter() - ts
+        stripe_ms.append(res.timing_ms)
+        meas.append(m)
+        if progress is not None:
+            progress(1)
+    if not meas:
+        raise ValueError("the laser scanner delivered no frames")
+    ts = time.perf_counter()
+    # joint by majority of the frames with a point when not given
+    if jt == "auto":
+        votes = [m.joint for m in meas if m.ok]
+        jt = max(set(votes), key=votes.count) if votes else "butt"
+    roots = np.array([m.root_base for m in meas])
+    conf = np.array([m.confidence if m.joint == jt else 0.5 * m.confidence for m in meas])
+    # first fusion pass for tangents, then the groove cross-sections along them
+    fcfg = FusionConfig(min_confidence=cfg.min_confidence, outlier_mm=cfg.outlier_mm, smoothing=cfg.smoothing,
+                        corner_angle_deg=cfg.corner_angle_deg)
+    fine0, _ = fuse_seam_points(coarse, roots, conf, cfg=fcfg)
+    grooves = {k: np.full(len(meas), np.nan) for k in GROOVE_KEYS}
+    normals = np.full((len(meas), 3), np.nan)
+    okm = [i for i, m in enumerate(meas) if m.ok]
+    if okm:
+        s_f, _ = project_to_polyline(roots[okm], fine0.points_base)
+        tan = np.stack([np.interp(s_f, fine0.arc_length_mm, fine0.tangents_base[:, k]) for k in range(3)], axis=1)
+        for j, i in enumerate(okm):
+            m = meas[i]
+            up = m.camera_base - m.root_base
+            g, nrm = groove_geometry(m.lines_base, m.root_base, m.points_base, jt, tan[j], up)
+            for k in GROOVE_KEYS:
+                grooves[k][i] = g[k]
+            normals[i] = nrm
+    fine, finfo = fuse_seam_points(coarse, roots, conf, normals_base=normals, grooves=grooves, cfg=fcfg)
+    t_fuse = time.perf_counter() - ts
+    rejected = []
+    low = set(finfo["rejected_low_confidence"])
+    outl = set(finfo["rejected_outlier"])
+    for i, m in enumerate(meas):
+        if i in low:
+            reason = "no_point" if not m.ok else "low_confidence"
+        elif i in outl:
+            reason = "outlier"
+        else:
+            continue
+        rejected.append({"index": m.index, "reason": reason, "confidence": round(m.confidence, 4),
+                         "flags": list(m.flags)})
+    fine = SeamPath(**{**fine.__dict__, "info": {**fine.info, "joint": jt, "frames": len(meas)}})
+    stats = {
+        "frames_planned": len(plan),
+        "frames_scanned": len(meas),
+        "frames_with_point": int(sum(m.ok for m in meas)),
+        "frames_used": int(finfo["accepted"].sum()),
+        "frames_rejected_low_confidence": len(low),
+        "frames_rejected_outlier": len(outl),
+        "rejected_frames": rejected,
+        "stripe_ms": [round(x, 3) for x in stripe_ms],
+        "stripe_ms_median": float(np.median(stripe_ms)),
+        "stripe_ms_max": float(np.max(stripe_ms)),
+        "joint": jt,
+        "corners": int(len(fine.corner_indices)),
+        "timings_s": {
+            "plan": t_plan,
+            "scan": t_scan,
+            "stripe": t_stripe,
+            "fusion": t_fuse,
+            "rescan": time.perf_counter() - t_all,
+        },
+        "per_frame": [
+            {"index": m.index, "station_mm": None if not math.isfinite(m.station_mm) else round(m.station_mm, 4),
+             "ok": m.ok, "confidence": round(m.confidence, 4), "flags": list(m.flags),
+             "root_base": None if not m.ok else [round(float(x), 5) for x in m.root_base],
+             "accepted": bool(finfo["accepted"][i])}
+            for i, m in enumerate(meas)
+        ],
+    }
+    log.info("fine path: %d/%d frames used, stripe %.2f ms median, %.2f s total", stats["frames_used"],
+             len(meas), stats["stripe_ms_median"], stats["timings_s"]["rescan"])
+    return fine, stats
+
+
+# ------------------------------------------------------------ helpers
+def sensor_for_capture(capture, cfg: RefineConfig) -> LaserSensor:  # noqa: ANN001
+    """The laser sensor profile for a capture set (``auto`` = its rig profile)."""
+    prof = cfg.sensor_profile
+    if prof == "auto":
+        prof = str(capture.manifest.get("rig_profile", "reference")) if capture is not None else "reference"
+        if prof not in ("reference", "test"):
+            prof = "reference"
+    return get_laser_sensor(prof, standoff_mm=cfg.standoff_mm)
+
+
+def simulated_scanner_for(capture, cfg: RefineConfig | None = None, *,  # noqa: ANN001
+                          welding: WeldingNoise | None = None) -> SimulatedLaserScanner:
+    """A simulated line-laser scanner of a capture set's truth (mesh, table, seam).
+
+    Raises:
+        ValueError: the capture has no truth mesh (a real capture: use a recorded scan).
+    """
+    cfg = cfg or RefineConfig()
+    truth = getattr(capture, "truth", None)
+    if truth is None or truth.mesh_vertices is None:
+        raise ValueError("this capture set has no ground-truth mesh; refine it with a recorded laser scan "
+                         "(refine.scan_dir, docs/laser-format.md)")
+    sensor = sensor_for_capture(capture, cfg)
+    wn = welding if welding is not None else (WeldingNoise() if cfg.welding_noise else None)
+    seed = cfg.seed * 1000003 + int(capture.manifest.get("seed", 0) if capture.manifest else 0)
+    return SimulatedLaserScanner.from_truth(truth, sensor, noise=cfg.laser_noise, welding=wn, seed=seed)
+
+
+def scanner_for(capture, cfg: RefineConfig | None = None) -> LaserScanner:  # noqa: ANN001
+    """The configured scanner: a recorded folder (``cfg.scan_dir``) or the simulation of the capture."""
+    cfg = cfg or RefineConfig()
+    if cfg.scan_dir:
+        return RecordedLaserScanner(cfg.scan_dir)
+    return simulated_scanner_for(capture, cfg)
+
+
+def joint_of_truth(truth) -> str:  # noqa: ANN001
+    """``fillet`` for a fillet workpiece's truth, else ``butt``."""
+    kind = (getattr(truth, "workpiece", None) or {}).get("kind", "")
+    return "fillet" if kind == "fillet" else "butt"
+
+
+def coarse_from_truth(
+    seam_base: np.ndarray,
+    joint_normal: np.ndarray,
+    *,
+    sigma_mm: float = 0.3,
+    seed: int = 0,
+    step_mm: float = 1.0,
+    corners_base: np.ndarray | None = None,
+    normal_tilt_deg: float = 1.0,
+) -> SeamPath:
+    """A coarse path: the truth seam with a smooth error of ``sigma_mm`` RMS per axis.
+
+    The error is a sum of three random sinusoids per axis along the arc length
+    (wavelengths 25-120 mm), so it looks like a coarse stage's low-frequency bias;
+    corners stay sharp (``corner_indices`` at the truth corners).
+    """
+    rng = np.random.default_rng(seed)
+    T = np.asarray(seam_base, dtype=np.float64)
+    arc = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(T, axis=0), axis=1))])
+    s = np.arange(0.0, arc[-1], step_mm)
+    if arc[-1] - s[-1] > 1e-6:
+        s = np.append(s, arc[-1])
+    P = np.stack([np.interp(s, arc, T[:, k]) for k in range(3)], axis=1)
+    ci = []
+    if corners_base is not None and len(corners_base):
+        for c in np.asarray(corners_base).reshape(-1, 3):
+            k = int(np.argmin(np.linalg.norm(P - c, axis=1)))
+            P[k] = c
+            ci.append(k)
+    err = np.zeros_like(P)
+    for k in range(3):
+        e = np.zeros(len(s))
+        for _ in range(3):
+            lam = rng.uniform(25.0, 120.0)
+            e += rng.uniform(0.5, 1.0) * np.sin(2 * np.pi * s / lam + rng.uniform(0, 2 * np.pi))
+        e -= e.mean()
+        e *= sigma_mm / max(np.sqrt(np.mean(e**2)), 1e-12)
+        err[:, k] = e
+    P = P + err
+    tan = np.gradient(P, axis=0)
+    for k in ci:
+        if 0 < k < len(P) - 1:
+            a, b = P[k] - P[k - 1], P[k + 1] - P[k]
+            tan[k] = a / np.linalg.norm(a) + b / np.linalg.norm(b)
+    tan /= np.linalg.norm(tan, axis=1, keepdims=True)
+    n = np.asarray(joint_normal, dtype=np.float64)
+    axis = rng.normal(size=3)
+    axis -= n * (axis @ n)
+    axis /= np.linalg.norm(axis)
+    ang = math.radians(normal_tilt_deg)
+    n = n * math.cos(ang) + np.cross(axis, n) * math.sin(ang)
+    N = np.tile(n, (len(P), 1))
+    N -= tan * np.einsum("ij,ij->i", N, tan)[:, None]
+    N /= np.linalg.norm(N, axis=1, keepdims=True)
+    arc_p = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(P, axis=0), axis=1))])
+    return SeamPath(points_base=P, tangents_base=tan, arc_length_mm=arc_p, normals_base=N,
+                    confidence=np.ones(len(P)), source="coarse", corner_indices=np.asarray(ci, dtype=np.int64),
+                    info={"synthetic_sigma_mm": sigma_mm, "seed": seed})

@@ -1,0 +1,1354 @@
+"""The line-laser sensor of the local stage: model, calibration file, rescan plan, scanners.
+
+Frames (conventions in docs/conventions.md):
+
+* **cam** - the sensor camera, OpenCV convention (x right, y down, z forward).
+  It is the sensor's reference frame.
+* **laser** - the emitter: origin at the emitter, z along the central ray of
+  the fan, x along the fan (the stripe's direction), y the light-plane normal.
+* **flange** - the robot tool flange; ``T_flange_cam`` is the hand-eye matrix
+  (seed 000 eq. 5: ``p_base = T_base_flange @ T_flange_cam @ p_cam``, with
+  ``T_base_flange`` the robot's reading and ``T_flange_cam`` the hand-eye
+  calibration).
+* **base** - the robot base (world), mm.
+
+Light plane (seed 000 eq. 3), camera frame: ``Z_C = A X_C + B Y_C + C``. With
+normalised undistorted image coordinates ``x = X_C/Z_C``, ``y = Y_C/Z_C`` a
+stripe pixel triangulates to ``Z_C = C / (1 - A x - B y)``, ``X_C = x Z_C``,
+``Y_C = y Z_C`` (eq. 4 in normalised coordinates; eq. 4 as printed in seed 000
+has ``+`` signs in its denominator, which does not solve eq. 2-3 - substitute
+``X_C = x Z_C`` into eq. 3 to check).
+
+Sensor geometry (designed, see :func:`design_sensor`): the camera looks at the
+nominal measuring point ``P0 = (0, 0, standoff)`` on its optical axis; the laser
+plane passes through ``P0`` and makes the *triangulation angle* with the optical
+axis. In a rescan the laser plane lies across the seam (normal = path tangent),
+the emitter above the seam along the joint normal, and the camera trails behind
+it looking forward and down at the triangulation angle, so the stripe runs along
+the image rows (u = across the seam, left plate on the left) and a deeper point
+appears lower in the image (larger v).
+
+Two scanner backends behind :class:`LaserScanner`:
+
+* :class:`SimulatedLaserScanner` renders stripe images of a mesh: a fan of laser
+  rays is cast from the emitter (open3d via :class:`~structured_light.render.SceneCaster`,
+  float64-refined hits), hits are projected into the camera and tested for
+  visibility, and each visible hit is splatted with the laser sheet's Gaussian
+  thickness profile along its image direction; Lambert + Blinn-Phong shading,
+  laser speckle, specular glints and a specular inter-reflection bounce, an
+  ambient image through the narrow-band filter, optional welding noise (arc
+  glare, spatter streaks, fume haze, arc glow), camera blur, shot and read
+  noise, 8-bit quantisation with saturation. One seeded generator.
+* :class:`RecordedLaserScanner` reads a recorded rescan folder
+  (docs/laser-format.md).
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import logging
+import math
+import os
+import shutil
+import tempfile
+from abc import ABC, abstractmethod
+from collections.abc import Iterator, Sequence
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+
+import cv2
+import numpy as np
+from scipy import ndimage
+from scipy.spatial.transform import Rotation
+
+from structured_light.camera import PinholeModel
+from structured_light.checks import check_points, check_transform
+from structured_light.render import SceneCaster
+from structured_light.stripe import StripeConfig, StripeResult
+
+log = logging.getLogger(__name__)
+
+LASER_SCAN_FORMAT = "globallocal-laser-scan"
+LASER_SCAN_VERSION = 1
+LASER_CALIBRATION_FILE = "laser_calibration.yaml"
+
+
+def _inv(T: np.ndarray) -> np.ndarray:
+    Ti = np.eye(4)
+    Ti[:3, :3] = T[:3, :3].T
+    Ti[:3, 3] = -T[:3, :3].T @ T[:3, 3]
+    return Ti
+
+
+# =============================================================== the sensor
+@dataclass(frozen=True)
+class LaserSensor:
+    """A calibrated line-laser sensor (camera + laser emitter on the robot flange).
+
+    Attributes:
+        name: Profile or sensor name.
+        camera: Camera intrinsics (``K`` 3x3 px, ``dist`` (5,) OpenCV
+            ``k1 k2 p1 p2 k3``, image size); its ``T_base_dev`` is the identity
+            (the camera frame is the sensor frame).
+        plane: (3,) light-plane coefficients ``(A, B, C)`` of
+            ``Z_C = A X_C + B Y_C + C`` in the camera frame (C in mm). This is
+            what triangulation uses (the calibrated plane).
+        T_flange_cam: (4, 4) hand-eye transform, camera -> flange, mm.
+        T_cam_laser: (4, 4) emitter pose in the camera frame (laser z = central
+            ray, x = fan direction, y = plane normal), mm; used by the simulator
+            and by the rescan planner. None for a sensor known only from its
+            calibrated plane (then one is derived from the plane, see
+            :meth:`emitter_pose`).
+        standoff_mm: Design stand-off: camera centre to the nominal measuring
+            point along the optical axis, mm.
+        triangulation_angle_deg: Angle between the optical axis and the light
+            plane, degrees.
+        fan_angle_deg: Full opening angle of the laser fan, degrees.
+        sheet_sigma_mm: 1-sigma half-thickness of the laser sheet at the work,
+            mm (Gaussian profile across the plane).
+        wavelength_nm: Laser wavelength (the narrow-band filter is centred on it).
+    """
+
+    name: str
+    camera: PinholeModel
+    plane: np.ndarray
+    T_flange_cam: np.ndarray
+    T_cam_laser: np.ndarray | None = None
+    standoff_mm: float = 150.0
+    triangulation_angle_deg: float = 30.0
+    fan_angle_deg: float = 24.0
+    sheet_sigma_mm: float = 0.08
+    wavelength_nm: float = 635.0
+
+    def __post_init__(self) -> None:
+        plane = np.asarray(self.plane, dtype=np.float64).ravel()
+        if plane.shape != (3,) or not np.all(np.isfinite(plane)):
+            raise ValueError(f"{self.name}: light plane must be 3 finite coefficients (A, B, C), got {self.plane!r}")
+        object.__setattr__(self, "plane", plane)
+        object.__setattr__(self, "T_flange_cam", check_transform(self.T_flange_cam, name=f"{self.name} T_flange_cam"))
+        if self.T_cam_laser is not None:
+            object.__setattr__(self, "T_cam_laser", check_transform(self.T_cam_laser, name=f"{self.name} T_cam_laser"))
+        for k in ("standoff_mm", "fan_angle_deg", "sheet_sigma_mm"):
+            v = float(getattr(self, k))
+            if not (v > 0 and math.isfinite(v)):
+                raise ValueError(f"{self.name}: {k} must be positive, got {v}")
+        if not 5.0 <= float(self.triangulation_angle_deg) <= 80.0:
+            raise ValueError(
+                f"{self.name}: triangulation_angle_deg must be within 5-80 degrees, got {self.triangulation_angle_deg}"
+            )
+        check_light_plane(self)
+
+    # ---------------------------------------------------------- geometry
+    @property
+    def plane_normal_cam(self) -> np.ndarray:
+        """(3,) unit normal of the light plane in the camera frame (``(A, B, -1)`` normalised)."""
+        A, B, _ = self.plane
+        n = np.array([A, B, -1.0])
+        return n / np.linalg.norm(n)
+
+    def emitter_pose(self) -> np.ndarray:
+        """(4, 4) ``T_cam_laser``: the stored one, or one derived from the plane.
+
+        A derived emitter sits in the plane, ``standoff_mm`` from the nominal
+        point (the plane's crossing with the optical axis), on the side away
+        from the camera's optical axis.
+        """
+        if self.T_cam_laser is not None:
+            return self.T_cam_laser
+        A, B, C = self.plane
+        p0 = np.array([0.0, 0.0, C])
+        y = self.plane_normal_cam
+        # fan direction: the plane's direction closest to camera x
+        x = np.array([1.0, 0.0, 0.0]) - y * y[0]
+        x /= np.linalg.norm(x)
+        z = np.cross(x, y)
+        if z[2] < 0:  # central ray goes away from the camera side
+            x, z = -x, -z
+        T = np.eye(4)
+        T[:3, :3] = np.stack([x, y, z], axis=1)
+        T[:3, 3] = p0 - z * self.standoff_mm
+        return T
+
+    @property
+    def nominal_point_cam(self) -> np.ndarray:
+        """(3,) the plane's crossing with the optical axis ``(0, 0, C)``, mm."""
+        return np.array([0.0, 0.0, float(self.plane[2])])
+
+    def expected_stripe_sigma_px(self, camera_blur_px: float = 0.0) -> float:
+        """1-sigma stripe half-width in the image (rows) at the nominal point, px."""
+        f = float(self.camera.K[1, 1])
+        a = math.radians(self.triangulation_angle_deg)
+        s = self.sheet_sigma_mm * math.cos(a) * f / self.standoff_mm
+        return float(math.hypot(s, camera_blur_px))
+
+    def stripe_config(self, **changes: object) -> StripeConfig:
+        """Stripe-processing parameters matched to this sensor."""
+        sig = self.expected_stripe_sigma_px(0.7)
+        base = StripeConfig(
+            stripe_sigma_px=sig,
+            min_segment_px=max(12.0, 4.0 * sig),
+            rho_step_px=max(2.0, sig),
+        )
+        return replace(base, **changes) if changes else base
+
+    # ------------------------------------------------------ triangulation
+    def triangulate_undistorted(self, pixels: np.ndarray) -> np.ndarray:
+        """Camera points (N, 3) mm of undistorted stripe pixels (eq. 2-4)."""
+        px = np.asarray(pixels, dtype=np.float64).reshape(-1, 2)
+        Kinv = np.linalg.inv(self.camera.K)
+        xy = px @ Kinv[:2, :2].T + Kinv[:2, 2]
+        return self._on_plane(xy)
+
+    def triangulate(self, pixels: np.ndarray) -> np.ndarray:
+        """Camera points (N, 3) mm of measured (distorted) stripe pixels."""
+        xy = self.camera.normalized_from_pixels(np.asarray(pixels, dtype=np.float64).reshape(-1, 2))
+        return self._on_plane(xy)
+
+    def _on_plane(self, xy: np.ndarray) -> np.ndarray:
+        A, B, C = self.plane
+        den = 1.0 - A * xy[:, 0] - B * xy[:, 1]
+        with np.errstate(divide="ignore", invalid="ignore"):
+            Z = np.where(np.abs(den) > 1e-12, C / den, np.nan)
+        Z = np.where(Z > 0, Z, np.nan)
+        return np.stack([xy[:, 0] * Z, xy[:, 1] * Z, Z], axis=1)
+
+    def undistort_pixels(self, pixels: np.ndarray) -> np.ndarray:
+        """Distorted -> undistorted pixel coordinates (same K)."""
+        xy = self.camera.normalized_from_pixels(np.asarray(pixels, dtype=np.float64).reshape(-1, 2))
+        return xy @ self.camera.K[:2, :2].T + self.camera.K[:2, 2]
+
+    def T_base_cam(self, T_base_flange: np.ndarray) -> np.ndarray:
+        """(..., 4, 4) camera poses for flange poses (eq. 5)."""
+        return np.asarray(T_base_flange, dtype=np.float64) @ self.T_flange_cam
+
+    def cam_to_base(self, points_cam: np.ndarray, T_base_flange: np.ndarray) -> np.ndarray:
+        """(N, 3) base points of camera points (eq. 5: ``T_base_flange @ T_flange_cam``)."""
+        T = self.T_base_cam(T_base_flange)
+        P = np.asarray(points_cam, dtype=np.float64).reshape(-1, 3)
+        return P @ T[:3, :3].T + T[:3, 3]
+
+
+def check_light_plane(sensor: LaserSensor, *, max_range_mm: float = 5000.0) -> LaserSensor:
+    """Raise ``ValueError`` unless the light plane crosses the camera's view in front of it.
+
+    The plane must not pass through the camera centre (``C != 0``) and some image
+    pixels must triangulate to a depth within ``(0, max_range_mm]``.
+    """
+    A, B, C = (float(x) for x in sensor.plane)
+    if abs(C) < 1e-9:
+        raise ValueError(f"{sensor.name}: light plane Z = {A:g} X + {B:g} Y + {C:g} passes through the camera centre")
+    cam = sensor.camera
+    u = np.linspace(0, cam.width - 1, 9)
+    v = np.linspace(0, cam.height - 1, 9)
+    g = np.stack(np.meshgrid(u, v), axis=-1).reshape(-1, 2)
+    xy = g @ np.linalg.inv(cam.K)[:2, :2].T + np.linalg.inv(cam.K)[:2, 2]
+    den = 1.0 - A * xy[:, 0] - B * xy[:, 1]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        Z = C / den
+    ok = np.isfinite(Z) & (Z > 0) & (Z <= max_range_mm)
+    if not ok.any():
+        raise ValueError(
+            f"{sensor.name}: light plane Z = {A:g} X + {B:g} Y + {C:g} does not intersect the camera's view "
+            f"within 0-{max_range_mm:g} mm (depths over the image: {np.nanmin(Z):.1f} to {np.nanmax(Z):.1f} mm)"
+        )
+    return sensor
+
+
+def design_sensor(
+    name: str,
+    camera: PinholeModel,
+    *,
+    standoff_mm: float = 150.0,
+    triangulation_angle_deg: float = 30.0,
+    laser_distance_mm: float | None = None,
+    fan_angle_deg: float = 24.0,
+    sheet_sigma_mm: float = 0.08,
+    T_flange_cam: np.ndarray | None = None,
+) -> LaserSensor:
+    """A sensor with its light plane derived from the emitter pose.
+
+    Camera frame: the nominal point is ``P0 = (0, 0, standoff)``; the emitter sits
+    ``laser_distance_mm`` (default: the stand-off) from ``P0`` in the camera's
+    y-z plane at ``-y`` (above the camera's image centre), with its central ray
+    through ``P0`` making ``triangulation_angle_deg`` with the optical axis and
+    its fan along camera ``-x``. The plane is ``Z = C + B Y`` with
+    ``B = cot(angle)``, ``C = standoff`` (``A = 0``).
+
+    ``T_flange_cam`` default: a flange 120 mm behind the emitter on its central
+    ray, flange z along the central ray, flange x along the plane normal (the
+    direction of travel in a rescan), plus a small mounting offset.
+    """
+    a = math.radians(triangulation_angle_deg)
+    D = float(standoff_mm)
+    H = float(laser_distance_mm) if laser_distance_mm is not None else D
+    e = np.array([0.0, -H * math.sin(a), D - H * math.cos(a)])
+    z_L = np.array([0.0, math.sin(a), math.cos(a)])
+    x_L = np.array([-1.0, 0.0, 0.0])
+    y_L = np.cross(z_L, x_L)
+    T_cam_laser = np.eye(4)
+    T_cam_laser[:3, :3] = np.stack([x_L, y_L, z_L], axis=1)
+    T_cam_laser[:3, 3] = e
+    n_c = y_L
+    A, B = -n_c[0] / n_c[2], -n_c[1] / n_c[2]
+    C = float(n_c @ e) / n_c[2]
+    if T_flange_cam is None:
+        T_cam_flange = np.eye(4)
+        zf = z_L
+        xf = y_L
+        yf = np.cross(zf, xf)
+        T_cam_flange[:3, :3] = np.stack([xf, yf, zf], axis=1)
+        T_cam_flange[:3, 3] = e - 120.0 * z_L + np.array([4.0, -2.5, 0.0])
+        T_flange_cam = _inv(T_cam_flange)
+    return LaserSensor(
+        name=name,
+        camera=camera,
+        plane=np.array([A, B, C]),
+        T_flange_cam=T_flange_cam,
+        T_cam_laser=T_cam_laser,
+        standoff_mm=D,
+        triangulation_angle_deg=float(triangulation_angle_deg),
+        fan_angle_deg=fan_angle_deg,
+        sheet_sigma_mm=sheet_sigma_mm,
+    )
+
+
+#: Camera of each profile: (width, height, fx, sheet sigma mm). Reference after
+#: seed 000 (2592x2048 camera about 150 mm above the part); 2.2 um pixels and a
+#: 16 mm lens give about 53 x 42 mm on the part. The test profile keeps the field
+#: of view at a quarter of the resolution (and a thicker sheet so the stripe stays
+#: wider than a pixel).
+LASER_PROFILES: dict[str, tuple[int, int, float, float]] = {
+    "reference": (2592, 2048, 16.0 / 0.0022, 0.08),
+    "test": (648, 512, 16.0 / 0.0022 / 4.0, 0.16),
+}
+
+
+def get_laser_sensor(profile: str = "reference", **design: object) -> LaserSensor:
+    """The designed sensor of a profile (``reference`` 2592x2048, ``test`` 648x512)."""
+    try:
+        w, h, f, sheet = LASER_PROFILES[profile]
+    except KeyError:
+        raise ValueError(f"unknown laser profile {profile!r}; choose one of {sorted(LASER_PROFILES)}") from None
+    K = np.array([[f, 0.0, (w - 1) / 2.0 + 2.0], [0.0, f * 1.0003, (h - 1) / 2.0 - 1.5], [0.0, 0.0, 1.0]])
+    cam = PinholeModel(f"laser_cam_{profile}", w, h, K, np.array([-0.06, 0.05, 0.0002, -0.0001, 0.0]))
+    kw: dict = {"sheet_sigma_mm": sheet}
+    kw.update(design)
+    return design_sensor(profile, cam, **kw)  # type: ignore[arg-type]
+
+
+# ============================================================ calibration I/O
+def write_laser_calibration(sensor: LaserSensor, path: str | os.PathLike) -> None:
+    """Write the sensor's calibration as OpenCV FileStorage YAML (atomically).
+
+    Keys: ``image_size`` [w, h]; ``K`` 3x3; ``D`` 1x5; ``light_plane`` 1x3
+    ``[A, B, C]`` of ``Z_C = A X_C + B Y_C + C`` (mm); ``T_flange_cam`` 4x4;
+    optional ``T_cam_laser`` 4x4; scalars ``standoff_mm``,
+    ``triangulation_angle_deg``, ``fan_angle_deg``, ``sheet_sigma_mm``,
+    ``wavelength_nm``; ``name``; ``units`` = mm.
+    """
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(suffix=".yaml", dir=path.parent)
+    os.close(fd)
+    try:
+        fs = cv2.FileStorage(tmp, cv2.FILE_STORAGE_WRITE)
+        fs.write("units", "mm")
+        fs.write("name", sensor.name)
+        fs.write("image_size", np.array([[sensor.camera.width, sensor.camera.height]], dtype=np.int32))
+        fs.write("K", sensor.camera.K)
+        fs.write("D", sensor.camera.dist.reshape(1, 5))
+        fs.write("light_plane", sensor.plane.reshape(1, 3))
+        fs.write("T_flange_cam", sensor.T_flange_cam)
+        if sensor.T_cam_laser is not None:
+            fs.write("T_cam_laser", sensor.T_cam_laser)
+        fs.write("standoff_mm", float(sensor.standoff_mm))
+        fs.write("triangulation_angle_deg", float(sensor.triangulation_angle_deg))
+        fs.write("fan_angle_deg", float(sensor.fan_angle_deg))
+        fs.write("sheet_sigma_mm", float(sensor.sheet_sigma_mm))
+        fs.write("wavelength_nm", float(sensor.wavelength_nm))
+        fs.release()
+        os.replace(tmp, path)
+    finally:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+
+
+def _mat(fs: cv2.FileStorage, key: str, shape: tuple[int, ...], path: Path, *, required: bool = True):
+    node = fs.getNode(key)
+    if node.empty():
+        if required:
+            raise ValueError(f"{path}: laser calibration key '{key}' is missing")
+        return None
+    m = node.mat()
+    if m is None:
+        raise ValueError(f"{path}: laser calibration key '{key}' is not a matrix")
+    m = np.asarray(m, dtype=np.float64)
+    if m.size != int(np.prod(shape)):
+        raise ValueError(f"{path}: laser calibration key '{key}' must have {int(np.prod(shape))} values, got {m.shape}")
+    m = m.reshape(shape)
+    if not np.all(np.isfinite(m)):
+        raise ValueError(f"{path}: laser calibration key '{key}' contains NaN or inf")
+    return m
+
+
+def read_laser_calibration(path: str | os.PathLike) -> LaserSensor:
+    """Read a ``laser_calibration.yaml`` (see :func:`write_laser_calibration`).
+
+    Raises:
+        ValueError: missing file or keys, NaN values, rotations that are not
+            rotations, or a light plane that does not intersect the camera view.
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise ValueError(f"laser calibration file not found: {path}")
+    fs = cv2.FileStorage(str(path), cv2.FILE_STORAGE_READ)
+    if not fs.isOpened():
+        raise ValueError(f"cannot parse laser calibration {path} as OpenCV YAML")
+    try:
+        size = _mat(fs, "image_size", (2,), path).astype(int)
+        K = _mat(fs, "K", (3, 3), path)
+        D = _mat(fs, "D", (5,), path)
+        plane = _mat(fs, "light_plane", (3,), path)
+        T_fc = check_transform(_mat(fs, "T_flange_cam", (4, 4), path), name=f"{path}: T_flange_cam")
+        T_cl = _mat(fs, "T_cam_laser", (4, 4), path, required=False)
+        if T_cl is not None:
+            T_cl = check_transform(T_cl, name=f"{path}: T_cam_laser")
+
+        def scalar(key: str, default: float) -> float:
+            n = fs.getNode(key)
+            return float(n.real()) if not n.empty() else default
+
+        name_node = fs.getNode("name")
+        name = name_node.string() if not name_node.empty() else path.stem
+        kw = dict(
+            standoff_mm=scalar("standoff_mm", float(plane[2])),
+            triangulation_angle_deg=scalar("triangulation_angle_deg", 30.0),
+            fan_angle_deg=scalar("fan_angle_deg", 24.0),
+            sheet_sigma_mm=scalar("sheet_sigma_mm", 0.08),
+            wavelength_nm=scalar("wavelength_nm", 635.0),
+        )
+    finally:
+        fs.release()
+    try:
+        cam = PinholeModel(f"{name}_cam", int(size[0]), int(size[1]), K, D)
+        return LaserSensor(name=name, camera=cam, plane=plane, T_flange_cam=T_fc, T_cam_laser=T_cl, **kw)
+    except ValueError as exc:
+        raise ValueError(f"{path}: {exc}") from None
+
+
+# ================================================================ rescan plan
+@dataclass(frozen=True)
+class RescanPlan:
+    """Sensor poses of a line-laser rescan along a coarse path (base frame, mm).
+
+    Attributes:
+        T_base_flange: (N, 4, 4) robot flange poses, one per station.
+        T_base_cam: (N, 4, 4) sensor-camera poses (``T_base_flange @ T_flange_cam``).
+        station_mm: (N,) arc length of each station along the coarse path, mm.
+        points_base: (N, 3) coarse path point at each station (where the laser
+            plane is aimed), mm.
+        tangents_base: (N, 3) unit coarse tangents (laser-plane normals).
+        normals_base: (N, 3) unit joint normals (reverse of the laser's central ray).
+        standoff_mm: Camera centre to the aimed point, mm.
+        step_mm: Requested station spacing, mm.
+    """
+
+    T_base_flange: np.ndarray
+    T_base_cam: np.ndarray
+    station_mm: np.ndarray
+    points_base: np.ndarray
+    tangents_base: np.ndarray
+    normals_base: np.ndarray
+    standoff_mm: float
+    step_mm: float
+
+    def __len__(self) -> int:
+        return int(self.station_mm.shape[0])
+
+
+def _interp_path(s_grid: np.ndarray, arc: np.ndarray, values: np.ndarray) -> np.ndarray:
+    return np.stack([np.interp(s_grid, arc, values[:, k]) for k in range(values.shape[1])], axis=1)
+
+
+def plan_rescan(
+    coarse,  # noqa: ANN001 - pointcloud.types.SeamPath (duck-typed)
+    *,
+    sensor: LaserSensor | None = None,
+    step_mm: float = 2.0,
+    standoff_mm: float = 150.0,
+    end_margin_mm: float = 1.0,
+) -> RescanPlan:
+    """Sensor poses every ``step_mm`` along a coarse seam path.
+
+    Each station aims the laser plane across the seam (plane normal = the coarse
+    tangent, emitter on the joint normal) through the coarse point, with the
+    camera centre ``standoff_mm`` from that point (the sensor's nominal point
+    when ``standoff_mm`` equals its design stand-off) and trailing behind it.
+
+    Args:
+        coarse: The coarse :class:`~pointcloud.types.SeamPath` (points, unit
+            tangents, joint normals, arc length).
+        sensor: The sensor (default: the ``reference`` profile).
+        step_mm: Station spacing along the path, mm (stations are spread evenly,
+            spacing <= step).
+        standoff_mm: Camera centre to the aimed seam point, mm.
+        end_margin_mm: Stations start and end this far inside the path's ends
+            (so the sheet stays on the part).
+
+    Raises:
+        ValueError: bad step/stand-off, or a path too short for two stations.
+    """
+    sensor = sensor or get_laser_sensor("reference")
+    if not (step_mm > 0 and math.isfinite(step_mm)):
+        raise ValueError(f"rescan step_mm must be positive, got {step_mm}")
+    if not (end_margin_mm >= 0):
+        raise ValueError(f"end_margin_mm must be >= 0, got {end_margin_mm}")
+    P = check_points(coarse.points_base, name="coarse path points", min_count=2)
+    arc = np.asarray(coarse.arc_length_mm, dtype=np.float64)
+    L = float(arc[-1] - arc[0]) if len(arc) else 0.0
+    usable = L - 2.0 * end_margin_mm
+    if usable < step_mm:
+        raise ValueError(
+            f"coarse path is {L:.1f} mm long; a rescan at {step_mm:g} mm steps with {end_margin_mm:g} mm end margins "
+            f"needs at least {step_mm + 2 * end_margin_mm:.1f} mm"
+        )
+    n = int(math.ceil(usable / step_mm - 1e-9)) + 1
+    s = np.linspace(arc[0] + end_margin_mm, arc[-1] - end_margin_mm, n)
+    pts = _interp_path(s, arc, P)
+    tan = _interp_path(s, arc, np.asarray(coarse.tangents_base, dtype=np.float64))
+    tan /= np.linalg.norm(tan, axis=1, keepdims=True)
+    nrm = _interp_path(s, arc, np.asarray(coarse.normals_base, dtype=np.float64))
+    nrm -= tan * np.einsum("ij,ij->i", nrm, tan)[:, None]
+    nn = np.linalg.norm(nrm, axis=1)
+    if np.any(nn < 1e-6):
+        raise ValueError("coarse path normals are parallel to its tangents; cannot orient the laser plane")
+    nrm /= nn[:, None]
+    T_bc = _station_cam_poses(sensor, pts, tan, nrm, standoff_mm)
+    T_bf = T_bc @ _inv(sensor.T_flange_cam)
+    return RescanPlan(
+        T_base_flange=T_bf,
+        T_base_cam=T_bc,
+        station_mm=s,
+        points_base=pts,
+        tangents_base=tan,
+        normals_base=nrm,
+        standoff_mm=float(standoff_mm),
+        step_mm=float(step_mm),
+    )
+
+
+def _station_cam_poses(sensor: LaserSensor, pts: np.ndarray, tan: np.ndarray, nrm: np.ndarray,
+                       standoff_mm: float) -> np.ndarray:
+    T_cl = sensor.emitter_pose()
+    R_cl = T_cl[:3, :3]
+    e = T_cl[:3, 3]
+    z = R_cl[:, 2]
+    # point on the central ray at distance standoff from the camera centre
+    ez = float(e @ z)
+    disc = ez * ez - float(e @ e) + standoff_mm**2
+    if not (standoff_mm > 0) or disc < 0:
+        raise ValueError(f"stand-off {standoff_mm} mm cannot be reached along this sensor's laser ray")
+    q = e + (-ez + math.sqrt(disc)) * z
+    lat = np.cross(nrm, tan)  # left of travel
+    R_bl = np.stack([lat, tan, -nrm], axis=2)  # columns: laser x, y, z in base
+    R_bc = R_bl @ R_cl.T
+    T = np.tile(np.eye(4), (len(pts), 1, 1))
+    T[:, :3, :3] = R_bc
+    T[:, :3, 3] = pts - R_bc @ q
+    return T
+
+
+# =============================================================== frames
+@dataclass(frozen=True)
+class LaserFrame:
+    """One stripe image and the flange pose it was taken at.
+
+    Attributes:
+        index: Frame number in the scan.
+        image: (H, W) uint8 or uint16 stripe image.
+        T_base_flange: (4, 4) robot flange pose, mm.
+        station_mm: Arc length of the planned station along the coarse path
+            (NaN when unknown, e.g. recorded without it).
+        truth: Simulation truth (may be empty): ``root_base`` (3,) the true seam
+            point in this frame's laser plane, mm.
+    """
+
+    index: int
+    image: np.ndarray
+    T_base_flange: np.ndarray
+    station_mm: float = float("nan")
+    truth: dict = field(default_factory=dict)
+
+
+class LaserScanner(ABC):
+    """A line-laser sensor that delivers stripe frames along a rescan."""
+
+    @property
+    @abstractmethod
+    def sensor(self) -> LaserSensor:
+        """The sensor calibration used to turn stripe pixels into 3D points."""
+
+    @abstractmethod
+    def scan(self, plan: RescanPlan | None = None) -> Iterator[LaserFrame]:
+        """Frames of a rescan, in order.
+
+        A simulated scanner renders one frame per planned station; a recorded
+        one yields its recorded frames (their own poses) and ignores the plan.
+        """
+
+    def frame_count(self, plan: RescanPlan | None = None) -> int:
+        """Number of frames :meth:`scan` will yield."""
+        return len(plan) if plan is not None else 0
+
+
+# ======================================================= simulated scanner
+@dataclass(frozen=True)
+class LaserNoise:
+    """Radiometry of the simulated stripe images (8-bit DN).
+
+    Attributes:
+        name: Profile name.
+        albedo: Mean albedo of the steel.
+        texture_contrast: Relative amplitude of the smooth albedo texture.
+        specular: Blinn-Phong lobe strength relative to Lambert.
+        shininess: Blinn-Phong exponent.
+        interreflection: Fraction of the specular part re-emitted by a mirror
+            bounce inside the groove (0 = off).
+        speckle_contrast: Laser speckle contrast (0 = none, 1 = fully developed).
+        speckle_grain_px: Speckle grain size in the image, px.
+        glint_rate_per_mm: Specular glints per mm of stripe.
+        glint_gain: Mean brightness of a glint relative to the stripe.
+        ambient_dn: Ambient light after the narrow-band filter (white surface), DN.
+        camera_blur_px: Gaussian sigma of the optics, px.
+        exposure_dn: Stripe peak of a white Lambert plate at the nominal point, DN.
+        electrons_per_dn: Conversion gain for shot noise (0 = none).
+        read_noise_dn: Read noise, DN.
+        table_albedo: Albedo of the backing table.
+    """
+
+    name: str
+    albedo: float = 0.55
+    texture_contrast: float = 0.25
+    specular: float = 0.8
+    shininess: float = 60.0
+    interreflection: float = 0.15
+    speckle_contrast: float = 0.35
+    speckle_grain_px: float = 1.5
+    glint_rate_per_mm: float = 0.15
+    glint_gain: float = 1.5
+    ambient_dn: float = 3.0
+    camera_blur_px: float = 0.7
+    exposure_dn: float = 260.0
+    electrons_per_dn: float = 20.0
+    read_noise_dn: float = 1.2
+    table_albedo: float = 0.35
+
+
+LASER_NOISE: dict[str, LaserNoise] = {
+    "clean": LaserNoise(name="clean", texture_contrast=0.0, specular=0.0, interreflection=0.0, speckle_contrast=0.0,
+                        glint_rate_per_mm=0.0, ambient_dn=0.0, camera_blur_px=0.5, electrons_per_dn=0.0,
+                        read_noise_dn=0.0),
+    "shop": LaserNoise(name="shop"),
+    "harsh": LaserNoise(name="harsh", texture_contrast=0.45, specular=2.0, shininess=40.0, interreflection=0.35,
+                        speckle_contrast=0.6, glint_rate_per_mm=0.5, glint_gain=3.0, ambient_dn=8.0,
+                        read_noise_dn=2.0),
+}
+
+
+@dataclass(frozen=True)
+class WeldingNoise:
+    """Welding disturbances of seed 000's Fig. 4, after the narrow-band filter.
+
+    Attributes:
+        glare_probability: Chance per frame of an arc-glare blob.
+        glare_radius_frac: (lo, hi) blob radius as a fraction of the image width.
+        glare_peak_dn: Peak of the blob (saturates the core), DN.
+        glare_near_stripe: Chance that a blob sits on the stripe (else anywhere).
+        spatter_rate: Mean number of spatter streaks per frame (Poisson).
+        spatter_length_frac: (lo, hi) streak length as a fraction of the width.
+        spatter_width_px: (lo, hi) streak 1-sigma width in px of a 2592-wide image.
+        spatter_peak_dn: (lo, hi) streak brightness, DN.
+        haze_dn: Fume haze: largest scattered-light level, DN.
+        haze_attenuation: Fume haze: largest attenuation of the stripe (0-1).
+        arc_glow_dn: Arc light reaching the image from its lower edge, DN.
+        filter_transmission: Fraction of the arc's broadband light passed by the
+            narrow-band filter (scales glare, glow and haze light).
+    """
+
+    glare_probability: float = 0.15
+    glare_radius_frac: tuple[float, float] = (0.05, 0.14)
+    glare_peak_dn: float = 2500.0
+    glare_near_stripe: float = 0.6
+    spatter_rate: float = 6.0
+    spatter_length_frac: tuple[float, float] = (0.02, 0.12)
+    spatter_width_px: tuple[float, float] = (0.6, 3.0)
+    spatter_peak_dn: tuple[float, float] = (120.0, 400.0)
+    haze_dn: float = 200.0
+    haze_attenuation: float = 0.35
+    arc_glow_dn: float = 600.0
+    filter_transmission: float = 0.08
+
+
+def get_laser_noise(name: str) -> LaserNoise:
+    try:
+        return LASER_NOISE[name]
+    except KeyError:
+        raise ValueError(f"unknown laser noise profile {name!r}; choose one of {sorted(LASER_NOISE)}") from None
+
+
+class _Texture:
+    """Smooth random albedo texture attached to the part (sum of 3D waves)."""
+
+    def __init__(self, rng: np.random.Generator, n: int = 8):
+        k = rng.normal(size=(n, 3))
+        k /= np.linalg.norm(k, axis=1, keepdims=True)
+        self.k = k * (2 * np.pi / rng.uniform(1.5, 8.0, n))[:, None]
+        self.phase = rng.uniform(0, 2 * np.pi, n)
+        self.amp = rng.uniform(0.5, 1.0, n)
+        self.amp /= np.sqrt((self.amp**2).sum() / 2.0)
+
+    def __call__(self, p: np.ndarray) -> np.ndarray:
+        return np.sin(p @ self.k.T + self.phase) @ self.amp
+
+
+class SimulatedLaserScanner(LaserScanner):
+    """Renders stripe images of a mesh on a backing table at the planned poses.
+
+    Args:
+        sensor: The *true* sensor (emitter pose, camera, hand-eye) used to render;
+            also the calibration reported by :attr:`sensor` unless
+            ``calibration`` is given.
+        vertices: (V, 3) part mesh vertices, base frame, mm.
+        faces: (F, 3) part mesh triangles.
+        table_top_z_mm: Height of the backing table (a horizontal plane), mm.
+        noise: Radiometry profile (name or :class:`LaserNoise`).
+        welding: Welding disturbances, or None.
+        seed: Seed of the generator (texture, speckle, glints, welding, noise).
+        truth_seam_base: (N, 3) truth seam polyline for per-frame truth, or None.
+        calibration: Sensor calibration to report (e.g. an imperfect one), or None.
+        bit_depth: 8 or 16.
+    """
+
+    def __init__(
+        self,
+        sensor: LaserSensor,
+        vertices: np.ndarray,
+        faces: np.ndarray,
+        *,
+        table_top_z_mm: float = 0.0,
+        noise: str | LaserNoise = "shop",
+        welding: WeldingNoise | None = None,
+        seed: int = 0,
+        truth_seam_base: np.ndarray | None = None,
+        calibration: LaserSensor | None = None,
+        bit_depth: int = 8,
+    ):
+        if bit_depth not in (8, 16):
+            raise ValueError(f"bit_depth must be 8 or 16, got {bit_depth}")
+        V = check_points(vertices, name="mesh vertices", min_count=3)
+        F = np.asarray(faces, dtype=np.int64)
+        if F.ndim != 2 or F.shape[1] != 3 or len(F) == 0 or F.min() < 0 or F.max() >= len(V):
+            raise ValueError(f"mesh faces must be (F, 3) indices into {len(V)} vertices, got shape {F.shape}")
+        self._true = sensor
+        self._calib = calibration or sensor
+        self.noise = get_laser_noise(noise) if isinstance(noise, str) else noise
+        self.welding = welding
+        self.bit_depth = bit_depth
+        self.seed = int(seed)
+        c = V.mean(axis=0)
+        ext = 2000.0
+        z = float(table_top_z_mm)
+        tv = np.array([[c[0] - ext, c[1] - ext, z], [c[0] + ext, c[1] - ext, z], [c[0] + ext, c[1] + ext, z],
+                       [c[0] - ext, c[1] + ext, z]])
+        tf = np.array([[0, 1, 2], [0, 2, 3]]) + len(V)
+        self.caster = SceneCaster(np.vstack([V, tv]), np.vstack([F, tf]),
+                                  np.concatenate([np.ones(len(F), np.int8), np.zeros(2, np.int8)]))
+        self.table_top_z_mm = z
+        self.truth_seam = None if truth_seam_base is None else check_points(truth_seam_base, name="truth seam", min_count=2)
+        self._texture = _Texture(np.random.default_rng([self.seed, 1]))
+
+    @classmethod
+    def from_truth(cls, truth, sensor: LaserSensor, **kw: object) -> SimulatedLaserScanner:  # noqa: ANN001
+        """Scanner for a :class:`~structured_light.capture.CaptureTruth` (mesh, table, seam)."""
+        if truth is None or truth.mesh_vertices is None or truth.mesh_faces is None:
+            raise ValueError("capture truth has no part mesh; a simulated rescan needs one")
+        kw.setdefault("truth_seam_base", truth.seam_base)
+        return cls(sensor, truth.mesh_vertices, truth.mesh_faces, table_top_z_mm=truth.table_top_z_mm, **kw)
+
+    @property
+    def sensor(self) -> LaserSensor:
+        return self._calib
+
+    def scan(self, plan: RescanPlan | None = None) -> Iterator[LaserFrame]:
+        if plan is None:
+            raise ValueError("a simulated scanner needs a RescanPlan (sensor poses) to render")
+        rng = np.random.default_rng([self.seed, 2])
+        for i in range(len(plan)):
+            T = plan.T_base_flange[i]
+            img = self.render(T, rng)
+            truth = {}
+            if self.truth_seam is not None:
+                truth["root_base"] = self.true_root(T, hint=plan.points_base[i])
+            yield LaserFrame(index=i, image=img, T_base_flange=T, station_mm=float(plan.station_mm[i]), truth=truth)
+
+    # ------------------------------------------------------------- truth
+    def laser_plane_base(self, T_base_flange: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """``(origin, unit normal)`` of the true light plane in the base frame."""
+        T_bl = self._true.T_base_cam(T_base_flange) @ self._true.emitter_pose()
+        return T_bl[:3, 3].copy(), T_bl[:3, 1].copy()
+
+    def true_root(self, T_base_flange: np.ndarray, hint: np.ndarray | None = None) -> np.ndarray:
+        """(3,) crossing of the truth seam with the frame's true light plane (NaN if none)."""
+        o, n = self.laser_plane_base(T_base_flange)
+        d = (self.truth_seam - o) @ n
+        cross = np.flatnonzero(np.sign(d[:-1]) * np.sign(d[1:]) <= 0)
+        if len(cross) == 0:
+            return np.full(3, np.nan)
+        a, b = self.truth_seam[cross], self.truth_seam[cross + 1]
+        t = d[cross] / np.where(d[cross] - d[cross + 1] == 0, 1.0, d[cross] - d[cross + 1])
+        pts = a + (b - a) * t[:, None]
+        ref = hint if hint is not None else o
+        return pts[np.argmin(np.linalg.norm(pts - ref, axis=1))]
+
+    # ----------------------------------------------------------- render
+    def render(self, T_base_flange: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+        """One stripe image at a flange pose."""
+        sensor, nz = self._true, self.noise
+        cam = sensor.camera
+        W, H = cam.width, cam.height
+        T_bc = sensor.T_base_cam(T_base_flange)
+        cam_b = replace(cam, T_base_dev=T_bc)
+        T_bl = T_bc @ sensor.emitter_pose()
+        o, xL, yL, zL = T_bl[:3, 3], T_bl[:3, 0], T_bl[:3, 1], T_bl[:3, 2]
+        half = math.radians(sensor.fan_angle_deg) / 2.0
+        n_rays = int(4 * W)
+        phi = np.linspace(-half, half, n_rays)
+        dphi = phi[1] - phi[0]
+        dirs = np.cos(phi)[:, None] * zL + np.sin(phi)[:, None] * xL
+        fx = float(cam.K[0, 0])
+        a = math.radians(sensor.triangulation_angle_deg)
+        sig_img = sensor.expected_stripe_sigma_px()
+        # ray weight so that a white Lambert plate at the nominal point peaks at exposure_dn
+        Hd = float(np.linalg.norm(sensor.emitter_pose()[:3, 3] - sensor.nominal_point_cam))
+        w0 = nz.exposure_dn * math.sqrt(2 * math.pi) * sig_img * dphi * fx * Hd / sensor.standoff_mm / math.cos(a)
+        canvas = np.zeros((H, W), np.float32)
+        haze_att = None
+        wn = self.welding
+        if wn is not None:
+            haze_field = _smooth_field(rng, (H, W), 6)
+            haze_att = 1.0 - wn.haze_attenuation * haze_field
+        P, m, ok, lab = self._hits(o, dirs)
+        splats_u, splats_v, splats_w = [], [], []
+        if ok.any():
+            w_ray = w0 * np.ones(int(ok.sum()))
+            pu, pv, wts = self._shade_and_splat(cam_b, P[ok], m[ok], lab[ok], -dirs[ok], yL, w_ray, rng, primary=True)
+            splats_u.append(pu)
+            splats_v.append(pv)
+            splats_w.append(wts)
+            if nz.interreflection > 0 and nz.specular > 0:
+                d_in = dirs[ok]
+                mm = m[ok]
+                r = d_in - 2.0 * np.einsum("ij,ij->i", d_in, mm)[:, None] * mm
+                P2, m2, ok2, lab2 = self._hits_from(P[ok] + mm * 0.02, r)
+                if ok2.any():
+                    refl = nz.interreflection * nz.specular * np.ones(int(ok2.sum()))
+                    pu, pv, wts = self._shade_and_splat(cam_b, P2[ok2], m2[ok2], lab2[ok2], -r[ok2], yL,
+                                                        w0 * refl, rng, primary=False)
+                    splats_u.append(pu)
+                    splats_v.append(pv)
+                    splats_w.append(wts)
+        if splats_u:
+            uu, vv, ww = np.concatenate(splats_u), np.concatenate(splats_v), np.concatenate(splats_w)
+            _splat_bilinear(canvas, uu, vv, ww)
+        if haze_att is not None:
+            canvas *= haze_att.astype(np.float32)
+        if nz.camera_blur_px > 0:
+            canvas = cv2.GaussianBlur(canvas, (0, 0), nz.camera_blur_px)
+        img = canvas
+        if nz.ambient_dn > 0:
+            img = img + self._ambient(cam_b, (W, H))
+        if wn is not None:
+            img = img + self._welding_light(rng, (W, H), canvas, wn)
+        if nz.electrons_per_dn > 0 or nz.read_noise_dn > 0:
+            var = np.float32(nz.read_noise_dn**2)
+            if nz.electrons_per_dn > 0:
+                var = var + np.maximum(img, 0) * np.float32(1.0 / nz.electrons_per_dn)
+            img = img + np.sqrt(var) * rng.standard_normal((H, W), dtype=np.float32)
+        scale, vmax, dt = (257.0, 65535, np.uint16) if self.bit_depth == 16 else (1.0, 255, np.uint8)
+        return np.clip(img * np.float32(scale) + 0.5, 0, vmax).astype(dt)
+
+    def _hits(self, o: np.ndarray, dirs: np.ndarray):
+        t, face, hit = self.caster.cast(o, dirs)
+        P = o + dirs * np.where(hit, t, 0.0)[:, None]
+        m = np.zeros_like(P)
+        m[hit] = self.caster.face_normals[face[hit]]
+        flip = np.einsum("ij,ij->i", m, dirs) > 0
+        m[flip] *= -1
+        lab = np.where(hit, self.caster.labels[np.maximum(face, 0)], -1)
+        return P, m, hit, lab
+
+    def _hits_from(self, origins: np.ndarray, dirs: np.ndarray):
+        n = len(origins)
+        rays = np.empty((n, 6), np.float32)
+        rays[:, :3] = origins
+        rays[:, 3:] = dirs
+        from structured_light._open3d import o3d
+
+        ans = self.caster.scene.cast_rays(o3d.core.Tensor(rays))
+        face = ans["primitive_ids"].numpy().astype(np.int64)
+        hit = face != np.iinfo(np.uint32).max
+        face = np.where(hit, face, -1)
+        t = ans["t_hit"].numpy().astype(np.float64)
+        t = np.where(hit & (t < 500.0), t, 0.0)
+        hit &= t > 0
+        P = origins + dirs * t[:, None]
+        m = np.zeros_like(P)
+        m[hit] = self.caster.face_normals[face[hit]]
+        flip = np.einsum("ij,ij->i", m, dirs) > 0
+        m[flip] *= -1
+        lab = np.where(hit, self.caster.labels[np.maximum(face, 0)], -1)
+        return P, m, hit, lab
+
+    def _shade_and_splat(self, cam_b: PinholeModel, P: np.ndarray, m: np.ndarray, lab: np.ndarray,
+                         to_light: np.ndarray, yL: np.ndarray, w_ray: np.ndarray, rng: np.random.Generator,
+                         *, primary: bool):
+        nz, sensor = self.noise, self._true
+        W, H = cam_b.width, cam_b.height
+        c = cam_b.center_base
+        to_c = c - P
+        dist_c = np.linalg.norm(to_c, axis=1)
+        vc = to_c / dist_c[:, None]
+        cos_v = np.einsum("ij,ij->i", m, vc)
+        px, depth = cam_b.project(P)
+        inside = (depth > 1.0) & (px[:, 0] > -3) & (px[:, 0] < W + 2) & (px[:, 1] > -3) & (px[:, 1] < H + 2)
+        ym = m @ yL
+        vis = inside & (cos_v > 0.02) & (np.abs(ym) < 0.97)
+        idx = np.flatnonzero(vis)
+        if len(idx):
+            occ = self.caster.occluded(P[idx] + m[idx] * 0.01, c)
+            vis[idx[occ]] = False
+        keep = np.flatnonzero(vis)
+        if len(keep) == 0:
+            z = np.zeros(0)
+            return z, z, z
+        P, m, lab, px, cos_v, vc = P[keep], m[keep], lab[keep], px[keep], cos_v[keep], vc[keep]
+        w_ray, to_light, ym, dist_c = w_ray[keep], to_light[keep], ym[keep], dist_c[keep]
+        # shading: Lambert toward the camera + Blinn-Phong
+        alb = np.where(lab == 1, nz.albedo, nz.table_albedo)
+        if nz.texture_contrast > 0:
+            alb = alb * (1.0 + nz.texture_contrast * np.clip(self._texture(P), -1.5, 1.5) / 1.5)
+        g = alb * cos_v
+        if nz.specular > 0:
+            h = to_light + vc
+            h /= np.linalg.norm(h, axis=1, keepdims=True)
+            spec = np.clip(np.einsum("ij,ij->i", m, h), 0.0, 1.0) ** nz.shininess
+            g = g + nz.specular * spec * np.where(lab == 1, 1.0, 0.2) * cos_v
+        g = g * (sensor.standoff_mm / dist_c) ** 2
+        # direction of the stripe's thickness in the image: moving the sheet by 1 mm
+        # moves the hit along the surface by w = (y - (y.m) m) / (1 - (y.m)^2)
+        wv = (yL[None, :] - ym[:, None] * m) / (1.0 - ym**2)[:, None]
+        eps = 0.01
+        px2, _ = cam_b.project(P + eps * wv)
+        a_img = (px2 - px) / eps  # px per mm of sheet offset
+        alen = np.linalg.norm(a_img, axis=1)
+        sig = sensor.sheet_sigma_mm
+        K = int(np.clip(math.ceil(6.0 * sig * float(np.percentile(alen, 95)) / 0.45) + 1, 7, 61)) | 1
+        z = np.linspace(-3.0, 3.0, K)
+        gk = np.exp(-0.5 * z * z)
+        gk /= gk.sum()
+        wts = (w_ray * g)[:, None] * gk[None, :]
+        if primary and nz.speckle_contrast > 0:
+            wts = wts * _speckle(rng, wts.shape, nz.speckle_contrast, along_px=float(np.median(
+                np.linalg.norm(np.diff(px, axis=0), axis=1))) if len(px) > 1 else 0.5,
+                across_px=6.0 * sig * float(np.median(alen)) / (K - 1), grain_px=nz.speckle_grain_px)
+        uu = px[:, 0:1] + (z * sig)[None, :] * a_img[:, 0:1]
+        vv = px[:, 1:2] + (z * sig)[None, :] * a_img[:, 1:2]
+        uu, vv, wts = uu.ravel(), vv.ravel(), wts.ravel()
+        if primary and nz.glint_rate_per_mm > 0 and len(P) > 2:
+            seg = np.linalg.norm(np.diff(P, axis=0), axis=1)
+            length = float(seg[seg < 1.0].sum())
+            ng = rng.poisson(nz.glint_rate_per_mm * length)
+            if ng > 0:
+                gi = rng.integers(0, len(P), ng)
+                off = rng.normal(0.0, 1.0, ng) * sig
+                amp = w_ray[gi] * g[gi] * nz.glint_gain * rng.exponential(1.0, ng)
+                spread = rng.integers(2, 7, ng)
+                gu, gv, gw = [], [], []
+                for j in range(-3, 4):
+                    sel = np.abs(j) <= spread // 2
+                    ii = np.clip(gi + j, 0, len(P) - 1)[sel]
+                    gu.append(px[ii, 0] + off[sel] * a_img[ii, 0])
+                    gv.append(px[ii, 1] + off[sel] * a_img[ii, 1])
+                    gw.append(amp[sel] / spread[sel] * 0.4)
+                uu = np.concatenate([uu, *gu])
+                vv = np.concatenate([vv, *gv])
+                wts = np.concatenate([wts, *gw])
+        return uu, vv, wts
+
+    def _ambient(self, cam_b: PinholeModel, size: tuple[int, int]) -> np.ndarray:
+        """Ambient-lit scene through the narrow-band filter, cast on a coarse grid."""
+        W, H = size
+        stride = max(2, W // 160)
+        grid = cam_b.pixel_grid(stride)
+        origin, d = cam_b.rays_from_pixels(grid, iterations=5)
+        t, face, hit = self.caster.cast(origin, d)
+        wg = len(np.arange(0, W, stride))
+        hg = len(np.arange(0, H, stride))
+        val = np.zeros(len(grid), np.float32)
+        if hit.any():
+            n = self.caster.face_normals[face[hit]]
+            up = np.abs(n[:, 2])
+            lab = self.caster.labels[face[hit]]
+            alb = np.where(lab == 1, self.noise.albedo, self.noise.table_albedo)
+            val[hit] = self.noise.ambient_dn * alb * (0.35 + 0.65 * up)
+        small = val.reshape(hg, wg)
+        return cv2.resize(small, (W, H), interpolation=cv2.INTER_LINEAR)
+
+    def _welding_light(self, rng: np.random.Generator, size: tuple[int, int], stripe: np.ndarray,
+                       wn: WeldingNoise) -> np.ndarray:
+        W, H = size
+        s = W / 2592.0
+        ft = wn.filter_transmission
+        out = np.zeros((H, W), np.float32)
+        # arc glow from the lower edge (the arc is ahead of the camera's view)
+        vv = np.arange(H, dtype=np.float32)
+        glow = wn.arc_glow_dn * ft * np.exp(-(H - 1 - vv) / (0.35 * H)) * rng.uniform(0.5, 1.5)
+        out += glow[:, None]
+        # fume haze: smooth scattered light
+        out += (wn.haze_dn * ft * rng.uniform(0.3, 1.0)) * _smooth_field(rng, (H, W), 4)
+        # arc glare blob
+        if rng.random() < wn.glare_probability:
+            r = rng.uniform(*wn.glare_radius_frac) * W
+            if rng.random() < wn.glare_near_stripe and stripe.max() > 0:
+                prof = stripe.max(axis=1)
+                rows = np.flatnonzero(prof > 0.3 * prof.max())
+                vc = float(rng.choice(rows)) + rng.normal(0, 0.3 * r)
+                cols = np.flatnonzero(stripe[int(np.clip(round(vc), 0, H - 1))] > 0)
+                uc = float(rng.choice(cols)) if len(cols) else rng.uniform(0.3 * W, 0.7 * W)
+            else:
+                uc, vc = rng.uniform(0, W), rng.uniform(0, H)
+            _add_blob(out, uc, vc, r, wn.glare_peak_dn * rng.uniform(0.6, 1.4))
+        # spatter streaks (hot droplets: not filtered, they glow broadly incl. 635 nm)
+        for _ in range(rng.poisson(wn.spatter_rate)):
+            L = rng.uniform(*wn.spatter_length_frac) * W
+            ang = rng.uniform(0, np.pi)
+            u0, v0 = rng.uniform(0, W), rng.uniform(0, H)
+            u1, v1 = u0 + L * math.cos(ang), v0 + L * math.sin(ang)
+            wdt = max(0.5, rng.uniform(*wn.spatter_width_px) * s)
+            _add_streak(out, (u0, v0), (u1, v1), wdt, rng.uniform(*wn.spatter_peak_dn))
+        return out
+
+
+def _smooth_field(rng: np.random.Generator, shape: tuple[int, int], cells: int) -> np.ndarray:
+    """Smooth random field in [0, 1] (bicubic upsampling of a coarse grid)."""
+    H, W = shape
+    g = rng.random((cells + 1, cells + 1)).astype(np.float32)
+    f = cv2.resize(g, (W, H), interpolation=cv2.INTER_CUBIC)
+    return np.clip(f, 0.0, 1.0)
+
+
+def _add_blob(img: np.ndarray, uc: float, vc: float, r: float, peak: float) -> None:
+    H, W = img.shape
+    R = 3.0 * r
+    u0, u1 = int(max(0, uc - R)), int(min(W, uc + R + 1))
+    v0, v1 = int(max(0, vc - R)), int(min(H, vc + R + 1))
+    if u0 >= u1 or v0 >= v1:
+        return
+    uu, vv = np.meshgrid(np.arange(u0, u1, dtype=np.float32), np.arange(v0, v1, dtype=np.float32))
+    d2 = ((uu - uc) ** 2 + (vv - vc) ** 2) / (r * r)
+    img[v0:v1, u0:u1] += (peak * (np.exp(-2.0 * d2) + 0.08 * np.exp(-0.3 * d2))).astype(np.float32)
+
+
+def _add_streak(img: np.ndarray, p0: tuple[float, float], p1: tuple[float, float], sigma: float, peak: float) -> None:
+    H, W = img.shape
+    m = 4.0 * sigma + 2
+    u0, u1 = int(max(0, min(p0[0], p1[0]) - m)), int(min(W, max(p0[0], p1[0]) + m + 1))
+    v0, v1 = int(max(0, min(p0[1], p1[1]) - m)), int(min(H, max(p0[1], p1[1]) + m + 1))
+    if u0 >= u1 or v0 >= v1:
+        return
+    uu, vv = np.meshgrid(np.arange(u0, u1, dtype=np.float32), np.arange(v0, v1, dtype=np.float32))
+    du, dv = p1[0] - p0[0], p1[1] - p0[1]
+    L2 = max(du * du + dv * dv, 1e-9)
+    t = np.clip(((uu - p0[0]) * du + (vv - p0[1]) * dv) / L2, 0.0, 1.0)
+    d2 = (uu - (p0[0] + t * du)) ** 2 + (vv - (p0[1] + t * dv)) ** 2
+    # brighter head, fading tail
+    img[v0:v1, u0:u1] += (peak * (0.4 + 0.6 * t) * np.exp(-0.5 * d2 / (sigma * sigma))).astype(np.float32)
+
+
+def _speckle(rng: np.random.Generator, shape: tuple[int, int], contrast: float, *, along_px: float,
+             across_px: float, grain_px: float) -> np.ndarray:
+    """Multiplicative speckle on the (ray, sheet-offset) sample grid, mean 1."""
+    re = rng.standard_normal(shape).astype(np.float32)
+    im = rng.standard_normal(shape).astype(np.float32)
+    s0 = max(0.3, grain_px / max(along_px, 1e-3) / 2.0)
+    s1 = max(0.3, grain_px / max(across_px, 1e-3) / 2.0)
+    re = ndimage.gaussian_filter(re, (s0, s1), mode="wrap")
+    im = ndimage.gaussian_filter(im, (s0, s1), mode="wrap")
+    inten = re * re + im * im
+    inten /= max(float(inten.mean()), 1e-12)
+    return (1.0 - contrast) + contrast * inten
+
+
+def _splat_bilinear(canvas: np.ndarray, u: np.ndarray, v: np.ndarray, w: np.ndarray) -> None:
+    """Add weights at sub-pixel positions with bilinear splatting (vectorised)."""
+    H, W = canvas.shape
+    ok = (u > -1) & (u < W) & (v > -1) & (v < H) & (w > 0)
+    u, v, w = u[ok], v[ok], w[ok]
+    if len(u) == 0:
+        return
+    u0 = np.floor(u).astype(np.int64)
+    v0 = np.floor(v).astype(np.int64)
+    fu, fv = u - u0, v - v0
+    lo_u, lo_v = max(0, int(u0.min())), max(0, int(v0.min()))
+    hi_u, hi_v = min(W, int(u0.max()) + 2), min(H, int(v0.max()) + 2)
+    bw, bh = hi_u - lo_u, hi_v - lo_v
+    acc = np.zeros(bw * bh)
+    for du, dv, ww in ((0, 0, (1 - fu) * (1 - fv)), (1, 0, fu * (1 - fv)), (0, 1, (1 - fu) * fv), (1, 1, fu * fv)):
+        uu, vv = u0 + du - lo_u, v0 + dv - lo_v
+        inb = (uu >= 0) & (uu < bw) & (vv >= 0) & (vv < bh)
+        acc += np.bincount((vv[inb] * bw + uu[inb]), weights=(w * ww)[inb], minlength=bw * bh)
+    canvas[lo_v:hi_v, lo_u:hi_u] += acc.reshape(bh, bw).astype(np.float32)
+
+
+# ======================================================== recorded scanner
+class RecordedLaserScanner(LaserScanner):
+    """Stripe images plus flange poses read from a folder (docs/laser-format.md).
+
+    The folder is validated when the scanner is created; images are read lazily
+    in :meth:`scan`.
+
+    Raises:
+        ValueError: folder or files missing, pose rows not matching the image
+            count, missing images, images of the wrong size, a light plane that
+            does not intersect the camera's view.
+    """
+
+    def __init__(self, folder: str | os.PathLike, *, calibration: LaserSensor | None = None):
+        self.folder = Path(folder)
+        if not self.folder.is_dir():
+            raise ValueError(f"laser scan folder not found: {self.folder}")
+        man_p = self.folder / "laser_scan.json"
+        self.manifest: dict = {}
+        if man_p.is_file():
+            try:
+                self.manifest = json.loads(man_p.read_text())
+            except json.JSONDecodeError as exc:
+                raise ValueError(f"{man_p}: not valid JSON ({exc})") from None
+            if self.manifest.get("format", LASER_SCAN_FORMAT) != LASER_SCAN_FORMAT:
+                raise ValueError(f"{man_p}: format {self.manifest.get('format')!r} is not {LASER_SCAN_FORMAT!r}")
+        cal_p = self.folder / LASER_CALIBRATION_FILE
+        if calibration is None:
+            if not cal_p.is_file():
+                raise ValueError(f"{self.folder}: {LASER_CALIBRATION_FILE} is missing (the sensor calibration)")
+            calibration = read_laser_calibration(cal_p)
+        check_light_plane(calibration)
+        self._sensor = calibration
+        img_dir = self.folder / "images"
+        images = sorted(p for p in img_dir.glob("*.png")) if img_dir.is_dir() else []
+        if not images:
+            raise ValueError(f"{self.folder}: no stripe images found in images/*.png")
+        poses_p = self.folder / "poses.csv"
+        if not poses_p.is_file():
+            raise ValueError(f"{self.folder}: poses.csv is missing (one flange pose per image)")
+        rows = _read_poses_csv(poses_p)
+        if len(rows) != len(images):
+            raise ValueError(
+                f"{self.folder}: poses.csv has {len(rows)} poses but images/ has {len(images)} images; they must match"
+            )
+        by_name = {p.name: p for p in images}
+        missing = [r["image"] for r in rows if r["image"] not in by_name]
+        if missing:
+            raise ValueError(f"{self.folder}: missing images for poses: {', '.join(missing[:5])}"
+                             + (f" and {len(missing) - 5} more" if len(missing) > 5 else ""))
+        self._rows = rows
+        first = cv2.imread(str(by_name[rows[0]["image"]]), cv2.IMREAD_UNCHANGED)
+        if first is None:
+            raise ValueError(f"{self.folder}: cannot read image {rows[0]['image']}")
+        h, w = first.shape[:2]
+        if (w, h) != (calibration.camera.width, calibration.camera.height):
+            raise ValueError(
+                f"{self.folder}: images are {w}x{h} but the calibration is for "
+                f"{calibration.camera.width}x{calibration.camera.height}"
+            )
+
+    @property
+    def sensor(self) -> LaserSensor:
+        return self._sensor
+
+    @property
+    def joint(self) -> str | None:
+        """Joint type recorded in ``laser_scan.json`` (``butt``/``fillet``), or None."""
+        j = self.manifest.get("joint")
+        return str(j) if j else None
+
+    def frame_count(self, plan: RescanPlan | None = None) -> int:
+        return len(self._rows)
+
+    def scan(self, plan: RescanPlan | None = None) -> Iterator[LaserFrame]:
+        if plan is not None and len(plan) != len(self._rows):
+            log.info("recorded scan has %d frames; the plan's %d stations are not used", len(self._rows), len(plan))
+        for i, r in enumerate(self._rows):
+            p = self.folder / "images" / r["image"]
+            img = cv2.imread(str(p), cv2.IMREAD_UNCHANGED)
+            if img is None:
+                raise ValueError(f"{self.folder}: cannot read image {r['image']}")
+            if img.ndim == 3:
+                img = cv2.cvtColor(img, cv2.COLOR_BGR2GRAY)
+            if img.shape != (self._sensor.camera.height, self._sensor.camera.width):
+                raise ValueError(f"{p}: image is {img.shape[1]}x{img.shape[0]}, expected "
+                                 f"{self._sensor.camera.width}x{self._sensor.camera.height}")
+            yield LaserFrame(index=i, image=img, T_base_flange=r["T"], station_mm=r["station_mm"])
+
+
+POSE_COLUMNS = ("image", "x_mm", "y_mm", "z_mm", "qw", "qx", "qy", "qz", "station_mm")
+
+
+def _read_poses_csv(path: Path) -> list[dict]:
+    with open(path, newline="") as fh:
+        reader = csv.DictReader(fh)
+        need = set(POSE_COLUMNS) - {"station_mm"}
+        if reader.fieldnames is None or not need <= set(reader.fieldnames):
+            raise ValueError(f"{path}: header must contain {', '.join(POSE_COLUMNS[:-1])} (station_mm optional), "
+                             f"got {reader.fieldnames}")
+        rows = []
+        for ln, r in enumerate(reader, start=2):
+            try:
+                xyz = np.array([float(r["x_mm"]), float(r["y_mm"]), float(r["z_mm"])])
+                q = np.array([float(r["qw"]), float(r["qx"]), float(r["qy"]), float(r["qz"])])
+                st = float(r["station_mm"]) if r.get("station_mm") not in (None, "") else float("nan")
+            except (TypeError, ValueError):
+                raise ValueError(f"{path}:{ln}: pose values must be numbers, got {dict(r)}") from None
+            if not (np.all(np.isfinite(xyz)) and np.all(np.isfinite(q))) or abs(np.linalg.norm(q) - 1.0) > 1e-3:
+                raise ValueError(f"{path}:{ln}: pose must be finite with a unit quaternion (wxyz), got {q.tolist()}")
+            T = np.eye(4)
+            T[:3, :3] = Rotation.from_quat([q[1], q[2], q[3], q[0]]).as_matrix()
+            T[:3, 3] = xyz
+            rows.append({"image": str(r["image"]).strip(), "T": T, "station_mm": st})
+    return rows
+
+
+def write_laser_scan(
+    folder: str | os.PathLike,
+    sensor: LaserSensor,
+    frames: Sequence[LaserFrame],
+    *,
+    joint: str | None = None,
+    extra: dict | None = None,
+) -> Path:
+    """Write frames as a recorded rescan folder (atomic: written beside, then renamed).
+
+    Returns:
+        The folder path.
+    """
+    folder = Path(folder)
+    if not frames:
+        raise ValueError("write_laser_scan: no frames to write")
+    folder.parent.mkdir(parents=True, exist_ok=True)
+    tmp = Path(tempfile.mkdtemp(prefix=f".{folder.name}.partial-", dir=folder.parent))
+    try:
+        (tmp / "images").mkdir()
+        write_laser_calibration(sensor, tmp / LASER_CALIBRATION_FILE)
+        with open(tmp / "poses.csv", "w", newline="") as fh:
+            wr = csv.writer(fh)
+            wr.writerow(POSE_COLUMNS)
+            for f in frames:
+                name = f"{f.index:06d}.png"
+                if not cv2.imwrite(str(tmp / "images" / name), f.image):
+                    raise ValueError(f"cannot write {tmp / 'images' / name}")
+                T = check_transform(f.T_base_flange, name=f"frame {f.index} T_base_flange")
+                qx, qy, qz, qw = Rotation.from_matrix(T[:3, :3]).as_quat()
+                wr.writerow([name, *(f"{x:.9f}" for x in T[:3, 3]), *(f"{x:.12f}" for x in (qw, qx, qy, qz)),
+                             "" if not math.isfinite(f.station_mm) else f"{f.station_mm:.6f}"])
+        man = {"format": LASER_SCAN_FORMAT, "version": LASER_SCAN_VERSION, "units": "mm",
+               "image_count": len(frames), "bit_depth": 16 if frames[0].image.dtype == np.uint16 else 8}
+        if joint:
+            man["joint"] = joint
+        if extra:
+            man.update(extra)
+        (tmp / "laser_scan.json").write_text(json.dumps(man, indent=2))
+        if folder.exists():
+            shutil.rmtree(folder)
+        os.replace(tmp, folder)
+    finally:
+        if tmp.exists():
+            shutil.rmtree(tmp, ignore_errors=True)
+    return folder
+
+
+# ============================================================ 3D of a frame
+@dataclass(frozen=True)
+class FrameMeasurement:
+    """The 3D result of one stripe frame (base frame, mm).
+
+    Attributes:
+        index: Frame number.
+        ok: A seam point was measured.
+        confidence: From the stripe processing, [0, 1].
+        joint: ``butt`` or ``fillet``.
+        root_base: (3,) seam point (V-groove root centre at root level, fillet
+            corner), NaN when not found.
+        points_base: Named (3,) feature points: ``left``, ``right``, ``apex`` and
+            ``gap_left``/``gap_right`` when present.
+        lines_base: Named profile lines as (2, 3) end points (see
+            :attr:`StripeResult.lines`).
+        plane_normal_base: (3,) unit light-plane normal in the base frame.
+        camera_base: (3,) sensor camera centre in the base frame, mm.
+        station_mm: Planned station arc length (NaN if unknown).
+        flags: Stripe-processing flags.
+        timing_ms: Stripe-processing time, ms.
+    """
+
+    index: int
+    ok: bool
+    confidence: float
+    joint: str
+    root_base: np.ndarray
+    points_base: dict
+    lines_base: dict
+    plane_normal_base: np.ndarray
+    camera_base: np.ndarray
+    station_mm: float
+    flags: tuple[str, ...]
+    timing_ms: float
+
+
+def measure_frame(result: StripeResult, sensor: LaserSensor, T_base_flange: np.ndarray, *, index: int = 0,
+                  station_mm: float = float("nan")) -> FrameMeasurement:
+    """Triangulate a stripe result (eq. 2-4) and move it to the base frame (eq. 5)."""
+    T_bc = sensor.T_base_cam(T_base_flange)
+
+    def to_base(px: np.ndarray) -> np.ndarray:
+        pc = sensor.triangulate_undistorted(np.asarray(px, dtype=np.float64).reshape(-1, 2))
+        return pc @ T_bc[:3, :3].T + T_bc[:3, 3]
+
+    pts: dict = {}
+    for key, px in (("left", result.left_px), ("right", result.right_px), ("apex", result.apex_px)):
+        if np.all(np.isfinite(px)):
+            pts[key] = to_base(px)[0]
+    root = np.full(3, np.nan)
+    if result.ok:
+        ge = result.gap_ends_px
+        if np.all(np.isfinite(ge)):
+            e = to_base(ge)
+            pts["gap_left"], pts["gap_right"] = e[0], e[1]
+            # root centre at root level: the 3D midpoint of the two wall ends
+            root = 0.5 * (e[0] + e[1])
+        else:
+            root = to_base(result.root_px)[0]
+    lines = {k: to_base(v) for k, v in result.lines.items()}
+    n_b = T_bc[:3, :3] @ sensor.plane_normal_cam
+    return FrameMeasurement(
+        index=int(index),
+        ok=bool(result.ok and np.all(np.isfinite(root))),
+        confidence=float(result.confidence),
+        joint=result.joint,
+        root_base=root,
+        points_base=pts,
+        lines_base=lines,
+        plane_normal_base=n_b,
+        camera_base=T_bc[:3, 3].copy(),
+        station_mm=float(station_mm),
+        flags=result.flags,
+        timing_ms=float(result.timing_ms),
+    )

@@ -1,0 +1,915 @@
+"""Line-laser stripe processing: one stripe image in, groove feature points out.
+
+The chain of seed 002 section IV-A and seed 000 section 4, arranged so that a
+full 2592x2048 frame costs a few milliseconds:
+
+1. **Decimated search.** A strided copy of the frame (about 650 columns wide) is
+   median filtered; a glare mask keeps blobs much wider than the stripe (arc
+   glare, saturated reflections). The row projection of grey values
+   ``B_v = sum_u I(u, v)`` (eq. 6) gives ``v_c``, the column projection the
+   stripe's column extent, the per-column maximum a coarse stripe trace.
+2. **ROI.** Columns where the trace exists and rows ``[min trace - m, max trace + m]``
+   (eq. 7-8 with ``m`` = ``roi_margin_px``, 30 px in the paper; the paper's
+   stripe is nearly straight so its ROI is ``[v_c - 30, v_c + 30]``, a V-groove
+   seen at a triangulation angle bends the stripe, hence the min/max).
+   Everything below runs inside the ROI only.
+3. **Filtering and centre line.** A 3x3 median filter of the ROI (full
+   resolution), a band of rows following the trace, Otsu's threshold and a 3x3
+   morphological opening (against small reflections and spatter), then the grey
+   gravity centre per column (eq. 9) of the background-subtracted grey values
+   inside the (dilated) stripe mask, sub-pixel, refined once around its own
+   estimate. Columns whose profile is much narrower or wider than the stripe are
+   dropped. Centres are undistorted with the camera model (lines are straight
+   only in undistorted pixels).
+4. **Lines.** A Hough transform of the centre points ``r = u cos(theta) + v sin(theta)``
+   restricted to ``theta_range_deg`` (eq. 10), least-squares refits
+   ``v = k u + b`` on the inliers (eq. 11), repeated on the remaining points;
+   every line is split into contiguous segments, each refitted without the
+   points near its ends.
+5. **Feature points.** Segments sorted left to right; adjacent segments
+   intersect in ``u_f = (b2 - b1) / (k1 - k2)``, ``v_f = k1 u_f + b1`` (eq. 12-13).
+   V-groove: the deepest valley (or the root gap between a descending and an
+   ascending wall) is the root, the nearest ridges left and right are the
+   groove edges; fillet: the corner valley. Seed 004's symmetry test (eq. 3)
+   ``|y1 - y3| <= t``, ``|x2 - (x1 + x3)/2| <= k`` is applied in the plate frame
+   (mm when a triangulator is given, else pixels).
+6. **Confidence** in [0, 1] from coverage, line residuals, the feature
+   structure, the symmetry test and glare; a lost stripe or a glare blob gives
+   a low confidence (and no root point when it cannot be found) rather than a
+   wrong point.
+
+Pixel coordinates: x right (u, column), y down (v, row), pixel centres at
+integers (OpenCV). Feature points are in *undistorted* pixel coordinates (the
+pinhole image of the camera model without distortion).
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import time
+from dataclasses import dataclass, field
+from typing import Protocol
+
+import cv2
+import numpy as np
+
+log = logging.getLogger(__name__)
+
+JOINTS = ("auto", "butt", "fillet")
+
+
+class PlaneTriangulator(Protocol):
+    """Anything that maps undistorted pixels of the stripe to camera points (mm)."""
+
+    def triangulate_undistorted(self, pixels: np.ndarray) -> np.ndarray:  # pragma: no cover - protocol
+        ...
+
+
+@dataclass(frozen=True)
+class StripeConfig:
+    """Parameters of the stripe processing (pixels refer to the full-resolution frame).
+
+    Attributes:
+        stripe_sigma_px: Expected 1-sigma half-width of the stripe across its
+            direction, px (sets the band, windows, trims and width checks).
+        decimation: Stride of the decimated search frame; 0 = automatic (about
+            650 columns).
+        median_ksize: Median filter aperture (3 in seeds 000 and 002).
+        roi_margin_px: Margin of the ROI around the stripe trace (eq. 8: 30 px).
+        min_peak_dn: Minimum stripe peak above the local background, 8-bit DN
+            (16-bit images: times 257).
+        theta_range_deg: Hough normal-angle range ``[min, max]`` in degrees
+            (eq. 10; 90 = horizontal line; the paper uses [80, 120]).
+        theta_step_deg: Hough angle resolution.
+        rho_step_px: Hough distance resolution.
+        max_slope: Largest expected ``|dv/du|`` of a stripe segment (band height).
+        inlier_tol_px: Distance of a centre point from its line to count as inlier.
+        min_segment_px: Shortest segment (column span) kept as a line.
+        max_lines: Most Hough lines extracted per frame.
+        max_junction_gap_px: Adjacent segments whose facing ends are further
+            apart (columns) than this are not joined by a vertex; 0 = automatic.
+        min_turn_deg: Smallest direction change that makes a vertex.
+        joint: ``auto``, ``butt`` (V-groove: left edge, root, right edge) or
+            ``fillet`` (corner).
+        symmetry_t: Seed 004 eq. 3 ``t``: largest height difference of the two
+            groove edges (mm with a triangulator, else px).
+        symmetry_k: Seed 004 eq. 3 ``k``: largest lateral offset of the root from
+            the edges' midpoint (mm with a triangulator, else px).
+        glare_dn: Grey level (8-bit) above which a wide blob counts as glare.
+        glare_width_factor: A bright blob must be wider than this many stripe
+            widths (FWHM) to count as glare.
+        expected_fit_px: Typical line-fit residual RMS of a good frame, px.
+    """
+
+    stripe_sigma_px: float = 3.0
+    decimation: int = 0
+    median_ksize: int = 3
+    roi_margin_px: int = 30
+    min_peak_dn: float = 18.0
+    theta_range_deg: tuple[float, float] = (30.0, 150.0)
+    theta_step_deg: float = 1.5
+    rho_step_px: float = 2.0
+    max_slope: float = 1.8
+    inlier_tol_px: float = 1.5
+    min_segment_px: float = 12.0
+    max_lines: int = 8
+    max_junction_gap_px: float = 0.0
+    min_turn_deg: float = 3.0
+    joint: str = "auto"
+    symmetry_t: float = 3.0
+    symmetry_k: float = 0.6
+    glare_dn: float = 235.0
+    glare_width_factor: float = 3.0
+    expected_fit_px: float = 0.5
+
+    def __post_init__(self) -> None:
+        check_stripe_config(self)
+
+
+def check_stripe_config(cfg: StripeConfig) -> StripeConfig:
+    """Raise ``ValueError`` naming the field for unusable stripe parameters."""
+    if not (cfg.stripe_sigma_px > 0.2):
+        raise ValueError(f"stripe_sigma_px must be > 0.2 px, got {cfg.stripe_sigma_px}")
+    if cfg.decimation < 0:
+        raise ValueError(f"decimation must be >= 0 (0 = automatic), got {cfg.decimation}")
+    if cfg.median_ksize not in (1, 3, 5):
+        raise ValueError(f"median_ksize must be 1, 3 or 5, got {cfg.median_ksize}")
+    lo, hi = cfg.theta_range_deg
+    if not (0.0 < lo < 90.0 < hi < 180.0):
+        raise ValueError(f"theta_range_deg must satisfy 0 < min < 90 < max < 180, got {cfg.theta_range_deg}")
+    if cfg.joint not in JOINTS:
+        raise ValueError(f"joint must be one of {JOINTS}, got {cfg.joint!r}")
+    if cfg.inlier_tol_px <= 0 or cfg.rho_step_px <= 0 or cfg.theta_step_deg <= 0:
+        raise ValueError(
+            f"inlier_tol_px, rho_step_px and theta_step_deg must be positive, got "
+            f"{cfg.inlier_tol_px}, {cfg.rho_step_px}, {cfg.theta_step_deg}"
+        )
+    if cfg.max_lines < 2:
+        raise ValueError(f"max_lines must be >= 2, got {cfg.max_lines}")
+    return cfg
+
+
+@dataclass(frozen=True)
+class StripeSegment:
+    """One straight piece of the stripe centre line (undistorted pixels).
+
+    Attributes:
+        k: Slope ``dv/du`` of ``v = k u + b`` (eq. 11).
+        b: Intercept, px.
+        u0: First column of the segment, px.
+        u1: Last column of the segment, px.
+        count: Centre points fitted.
+        rms_px: Residual RMS perpendicular to the line, px.
+    """
+
+    k: float
+    b: float
+    u0: float
+    u1: float
+    count: int
+    rms_px: float
+
+    def v_at(self, u: np.ndarray | float) -> np.ndarray | float:
+        return self.k * np.asarray(u, dtype=np.float64) + self.b
+
+    @property
+    def angle_deg(self) -> float:
+        """Direction of the segment in the image, degrees from the u axis (v down)."""
+        return math.degrees(math.atan(self.k))
+
+    def endpoints(self) -> np.ndarray:
+        """(2, 2) end points ``[[u0, v(u0)], [u1, v(u1)]]``, px."""
+        return np.array([[self.u0, self.v_at(self.u0)], [self.u1, self.v_at(self.u1)]], dtype=np.float64)
+
+
+@dataclass(frozen=True)
+class StripeResult:
+    """Result of processing one stripe image.
+
+    Attributes:
+        ok: A root (V-groove) or corner (fillet) point was found.
+        confidence: In [0, 1]; low for lost stripes, glare, failed symmetry.
+        joint: ``butt`` or ``fillet`` (as decided).
+        root_px: (2,) undistorted pixel of the seam feature point (V-groove root
+            centre at root level, fillet corner); NaN when not found.
+        left_px: (2,) left groove edge (V-groove), NaN otherwise.
+        right_px: (2,) right groove edge (V-groove), NaN otherwise.
+        apex_px: (2,) intersection of the two walls (equals ``root_px`` without
+            a root gap), NaN when not found.
+        gap_ends_px: (2, 2) the walls' ends at a root gap (left, right), NaN
+            without a gap.
+        lines: Profile lines as (2, 2) undistorted end points, keyed
+            ``top_left``, ``wall_left``, ``wall_right``, ``top_right`` (V-groove)
+            or ``arm_left``, ``arm_right`` (fillet); only those found.
+        segments: All segments found, left to right.
+        centres_px: (N, 2) undistorted stripe centre points (one per column).
+        flags: Reasons for a lowered confidence (``no_stripe``, ``glare``,
+            ``asymmetric``, ``no_edges``, ``short_walls``, ``sparse``, ``rough``).
+        roi: ``(v0, v1, u0, u1)`` ROI rows and columns (end exclusive), full frame.
+        timing_ms: Processing time of this frame, ms.
+        info: Diagnostics (decimation, v_c, Otsu threshold, symmetry values).
+    """
+
+    ok: bool
+    confidence: float
+    joint: str
+    root_px: np.ndarray
+    left_px: np.ndarray
+    right_px: np.ndarray
+    apex_px: np.ndarray
+    gap_ends_px: np.ndarray
+    lines: dict
+    segments: tuple[StripeSegment, ...]
+    centres_px: np.ndarray
+    flags: tuple[str, ...]
+    roi: tuple[int, int, int, int]
+    timing_ms: float
+    info: dict = field(default_factory=dict)
+
+
+_NAN2 = np.full(2, np.nan)
+
+
+def _failed(flags: list[str], t0: float, roi=(0, 0, 0, 0), info: dict | None = None, joint: str = "butt",
+            centres: np.ndarray | None = None) -> StripeResult:
+    return StripeResult(
+        ok=False,
+        confidence=0.0,
+        joint=joint,
+        root_px=_NAN2.copy(),
+        left_px=_NAN2.copy(),
+        right_px=_NAN2.copy(),
+        apex_px=_NAN2.copy(),
+        gap_ends_px=np.full((2, 2), np.nan),
+        lines={},
+        segments=(),
+        centres_px=np.zeros((0, 2)) if centres is None else centres,
+        flags=tuple(flags),
+        roi=tuple(int(x) for x in roi),  # type: ignore[arg-type]
+        timing_ms=(time.perf_counter() - t0) * 1e3,
+        info=info or {},
+    )
+
+
+# ---------------------------------------------------------------- centre line
+@dataclass(frozen=True)
+class _Centres:
+    u: np.ndarray  # distorted column of each centre (int)
+    v: np.ndarray  # distorted sub-pixel row
+    mass: np.ndarray  # summed background-subtracted grey value of the column profile
+    sat: np.ndarray  # column has saturated pixels
+    roi: tuple[int, int, int, int]
+    med: np.ndarray  # median-filtered ROI (full resolution)
+    glare: bool
+    glare_on_stripe: bool
+    info: dict
+
+
+def _decimation(cfg: StripeConfig, width: int) -> int:
+    if cfg.decimation > 0:
+        return int(cfg.decimation)
+    s = max(1, int(round(width / 650.0)))
+    # never step over the stripe: keep at least ~1.2 samples per FWHM
+    fwhm = 2.355 * cfg.stripe_sigma_px
+    return int(max(1, min(s, math.floor(fwhm / 1.2))))
+
+
+def _first_last_max(a: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Per column (axis 0) maximum and the centre row of its (possibly saturated) run.
+
+    ``ndarray.argmax(axis=0)`` is slow on C-ordered images; equality with the
+    column maximum plus two fast max-reductions is not.
+    """
+    mx = a.max(axis=0)
+    hit = a == mx[None, :]
+    n = a.shape[0]
+    rows = np.arange(n, dtype=np.int16 if n < 32000 else np.int32)[:, None]
+    last = (hit * rows).max(axis=0)
+    first = n - 1 - (hit * rows[::-1]).max(axis=0)
+    return mx, 0.5 * (first.astype(np.float64) + last)
+
+
+def _centre_line(img: np.ndarray, cfg: StripeConfig) -> _Centres | str:
+    H, W = img.shape
+    scale = 257.0 if img.dtype == np.uint16 else 1.0
+    vmax_dn = 65535 if img.dtype == np.uint16 else 255
+    s = _decimation(cfg, W)
+    if s > 1:
+        Hc, Wc = (H // s) * s, (W // s) * s
+        dec = cv2.resize(img[:Hc, :Wc], (Wc // s, Hc // s), interpolation=cv2.INTER_NEAREST)
+    else:
+        dec = np.ascontiguousarray(img)
+    if cfg.median_ksize > 1:
+        dec = cv2.medianBlur(dec, cfg.median_ksize)
+    Hd, Wd = dec.shape
+    bg = float(np.median(dec[:: max(1, Hd // 64), :: max(1, Wd // 64)]))
+    # glare: bright blobs much wider than the stripe (eroding with a disc wider
+    # than the stripe removes the stripe and keeps the blobs)
+    fwhm_d = 2.355 * cfg.stripe_sigma_px / s
+    ke = int(max(3, math.ceil(cfg.glare_width_factor * fwhm_d)) | 1)
+    bright = (dec >= cfg.glare_dn * scale).view(np.uint8)
+    glare_mask = None
+    if bright.any():
+        kern = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (ke, ke))
+        core = cv2.erode(bright, kern)
+        if core.any():
+            glare_mask = cv2.dilate(core, kern, iterations=2).astype(bool)
+    work = dec
+    if glare_mask is not None:
+        work = dec.copy()
+        work[glare_mask] = 0
+    # eq. 6: row projection of grey values; v_c the row of the largest sum (eq. 8)
+    B_v = cv2.reduce(work, 1, cv2.REDUCE_SUM, dtype=cv2.CV_32S).ravel()
+    v_c = int(np.argmax(B_v)) * s
+    colmax, colarg = _first_last_max(work)
+    valid = colmax.astype(np.float64) >= bg + cfg.min_peak_dn * scale
+    info = {"decimation": s, "v_c": v_c, "background_dn": bg / scale}
+    if valid.sum() < max(3, cfg.min_segment_px / s):
+        return "no_stripe"
+    tr = colarg * s
+    # isolated jumps of the trace (spatter crossing the stripe) are dropped:
+    # compare with the median of the 5 nearest valid samples
+    jv = np.flatnonzero(valid)
+    if len(jv) >= 5:
+        tv = tr[jv]
+        pad = np.concatenate([tv[:2][::-1], tv, tv[-2:][::-1]])
+        med = np.sort(np.lib.stride_tricks.sliding_window_view(pad, 5), axis=1)[:, 2]
+        jump = np.abs(tv - med) > max(3.0 * s, 4.0 * cfg.stripe_sigma_px)
+        valid[jv[jump]] = False
+    jd = np.flatnonzero(valid)
+    if len(jd) < 3:
+        return "no_stripe"
+    # full-resolution trace: interpolate inside runs, nearest sample at jumps
+    R = int(math.ceil(3.0 * cfg.stripe_sigma_px * math.sqrt(1.0 + cfg.max_slope**2) + s + 2))
+    u_lo = max(0, jd[0] * s - s)
+    u_hi = min(W, jd[-1] * s + s + 1)
+    u = np.arange(u_lo, u_hi)
+    j0 = np.minimum(u // s, Wd - 1)
+    j1 = np.minimum(j0 + 1, Wd - 1)
+    frac = (u - j0 * s) / s
+    both = valid[j0] & valid[j1] & (np.abs(tr[j1] - tr[j0]) <= (cfg.max_slope + 2.0) * s)
+    near = np.where(frac < 0.5, j0, j1)
+    vt = np.where(both, tr[j0] * (1 - frac) + tr[j1] * frac, tr[near])
+    ok_u = both | valid[near]
+    u, vt = u[ok_u], vt[ok_u]
+    if len(u) < cfg.min_segment_px:
+        return "no_stripe"
+    glare_on_stripe = False
+    if glare_mask is not None:
+        gu = np.flatnonzero(glare_mask.any(axis=0))
+        gcols = (gu * s >= u[0] - 2 * R) & (gu * s <= u[-1] + 2 * R)
+        if gcols.any():
+            grow = np.flatnonzero(glare_mask[:, gu[gcols]].any(axis=1)) * s
+            glare_on_stripe = bool(grow.min() <= vt.max() + 2 * R and grow.max() >= vt.min() - 2 * R)
+    # eq. 7-8 ROI; the full-resolution median filter runs inside it only
+    m = int(cfg.roi_margin_px)
+    v0 = int(max(0, math.floor(vt.min()) - R - m))
+    v1 = int(min(H, math.ceil(vt.max()) + R + m + 1))
+    u0 = int(max(0, u[0] - m))
+    u1 = int(min(W, u[-1] + m + 1))
+    if v1 - v0 < 2 * R + 2:
+        v0, v1 = max(0, min(v0, H - 2 * R - 2)), min(H, max(v1, 2 * R + 2))
+    roi = img[v0:v1, u0:u1]
+    medroi = cv2.medianBlur(roi, cfg.median_ksize) if cfg.median_ksize > 1 else np.ascontiguousarray(roi)
+    # band of rows following the trace (straightened), gathered with one take
+    nb = 2 * R + 1
+    top = np.clip(np.rint(vt).astype(np.int32) - R, v0, v1 - nb) - v0
+    ms_ = medroi.shape[1]
+    flat = (top * ms_ + (u - u0).astype(np.int32))[None, :] + (np.arange(nb, dtype=np.int32) * ms_)[:, None]
+    band = np.take(medroi.ravel(), flat)
+    band8 = (band >> 8).astype(np.uint8) if band.dtype == np.uint16 else band
+    bf = band.astype(np.float32)
+    bgc = np.minimum(cv2.reduce(bf[:3], 0, cv2.REDUCE_AVG), cv2.reduce(bf[-3:], 0, cv2.REDUCE_AVG))
+    # Otsu's threshold, lowered per column where the stripe is dim (grazing walls):
+    # at most halfway between the local background and the column's peak
+    thr, _ = cv2.threshold(band8, 0, 1, cv2.THRESH_BINARY | cv2.THRESH_OTSU)
+    thr_full = float(thr) * (257.0 if band.dtype == np.uint16 else 1.0)
+    colpk = cv2.reduce(bf, 0, cv2.REDUCE_MAX)
+    thr_col = np.minimum(np.float32(thr_full), 0.5 * (bgc + colpk))
+    mask = (bf > thr_col).view(np.uint8)
+    mask = cv2.morphologyEx(mask, cv2.MORPH_OPEN, cv2.getStructuringElement(cv2.MORPH_RECT, (3, 3)))
+    d = int(math.ceil(1.5 * cfg.stripe_sigma_px * math.sqrt(1.0 + cfg.max_slope**2)))
+    mask = cv2.dilate(mask, np.ones((2 * d + 1, 1), np.uint8))
+    bf -= bgc
+    np.maximum(bf, 0.0, out=bf)
+    bf *= mask
+    peak, c0 = _first_last_max(bf)
+    col_ok = peak >= cfg.min_peak_dn * scale
+    # eq. 9 grey gravity centre in a window of +-(3 sigma + 1) around the peak
+    slope = np.minimum(np.abs(np.gradient(vt)) if len(vt) > 1 else np.zeros(1), cfg.max_slope)
+    sig_exp = cfg.stripe_sigma_px * np.sqrt(1.0 + slope**2)
+    hw = (np.ceil(3.0 * sig_exp) + 1).astype(np.int16)
+    r16 = np.arange(nb, dtype=np.int16)[:, None]
+    win = np.abs(r16 - np.rint(c0).astype(np.int16)[None, :]) <= hw[None, :]
+    bf *= win
+    r = np.arange(nb, dtype=np.float32)[:, None]
+    mass = cv2.reduce(bf, 0, cv2.REDUCE_SUM).ravel()
+    m1 = cv2.reduce(bf * r, 0, cv2.REDUCE_SUM).ravel()
+    m2 = cv2.reduce(bf * (r * r), 0, cv2.REDUCE_SUM).ravel()
+    with np.errstate(invalid="ignore", divide="ignore"):
+        centre = np.where(mass > 0, m1 / mass, c0).astype(np.float64)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        var = m2.astype(np.float64) / mass - centre.astype(np.float64) ** 2
+    sig = np.sqrt(np.maximum(np.nan_to_num(var), 0.0))
+    width_ok = (sig >= 0.3 * sig_exp) & (sig <= 2.5 * sig_exp + 1.0)
+    inside = (centre >= 1) & (centre <= nb - 2)
+    good = col_ok & width_ok & inside & (mass > 0)
+    ci = np.clip(np.rint(centre).astype(np.int64), 0, nb - 1)
+    sat = band[ci, np.arange(len(u))] >= vmax_dn
+    info.update(otsu=thr_full, band_rows=nb, columns=int(len(u)))
+    return _Centres(
+        u=u[good].astype(np.float64),
+        v=(top[good] + v0 + centre[good].astype(np.float64)),
+        mass=mass[good].astype(np.float64),
+        sat=sat[good],
+        roi=(v0, v1, u0, u1),
+        med=medroi,
+        glare=glare_mask is not None,
+        glare_on_stripe=glare_on_stripe,
+        info=info,
+    )
+
+
+# ----------------------------------------------------------------- lines
+def _ls_line(u: np.ndarray, v: np.ndarray) -> tuple[float, float]:
+    """Eq. 11: least-squares ``v = k u + b``."""
+    n = len(u)
+    um, vm = u.mean(), v.mean()
+    den = float((u * u).sum() - n * um * um)
+    if abs(den) < 1e-12:
+        return 0.0, float(vm)
+    k = float(((u * v).sum() - n * um * vm) / den)
+    return k, float(vm - k * um)
+
+
+def _perp(u: np.ndarray, v: np.ndarray, k: float, b: float) -> np.ndarray:
+    return (v - (k * u + b)) / math.sqrt(1.0 + k * k)
+
+
+def _runs(u: np.ndarray, max_gap: float) -> list[np.ndarray]:
+    """Split sorted indices into runs where consecutive columns are <= max_gap apart."""
+    if len(u) == 0:
+        return []
+    br = np.flatnonzero(np.diff(u) > max_gap) + 1
+    return np.split(np.arange(len(u)), br)
+
+
+def _extract_segments(u: np.ndarray, v: np.ndarray, cfg: StripeConfig) -> list[StripeSegment]:
+    """Sequential Hough (eq. 10) + LS refits (eq. 11), split into contiguous segments."""
+    n = len(u)
+    thetas = np.radians(np.arange(cfg.theta_range_deg[0], cfg.theta_range_deg[1] + 1e-9, cfg.theta_step_deg))
+    ct, st = np.cos(thetas), np.sin(thetas)
+    T = len(thetas)
+    rho_step = max(cfg.rho_step_px, 1.2 * cfg.stripe_sigma_px)
+    remaining = np.ones(n, bool)
+    tol = cfg.inlier_tol_px
+    trim = 3.0 * cfg.stripe_sigma_px + 2.0 * cfg.inlier_tol_px
+    max_gap = max(4.0, 2.0 * cfg.stripe_sigma_px)
+    min_pts = max(5, int(cfg.min_segment_px * 0.5))
+    segs: list[StripeSegment] = []
+    tidx = np.arange(T, dtype=np.int32)
+    u32, v32 = u.astype(np.float32), v.astype(np.float32)
+    ct32, st32 = ct.astype(np.float32), st.astype(np.float32)
+    for _ in range(cfg.max_lines * 2):
+        idx = np.flatnonzero(remaining)
+        if len(idx) < min_pts or len(segs) >= cfg.max_lines:
+            break
+        stride = max(1, len(idx) // 250)
+        vi = idx[::stride]
+        # eq. 10 votes, accumulator spanning only the occupied rho range
+        r = u32[vi, None] * ct32[None, :] + v32[vi, None] * st32[None, :]
+        rmin = float(r.min())
+        ri = ((r - np.float32(rmin)) * np.float32(1.0 / rho_step)).astype(np.int32)
+        nR = int(ri.max()) + 2
+        acc = np.bincount((ri * T + tidx[None, :]).ravel(), minlength=nR * T).reshape(nR, T)
+        # a line straddles two rho bins: sum neighbours
+        acc2 = acc[:-1] + acc[1:]
+        peak = int(np.argmax(acc2))
+        votes = int(acc2.ravel()[peak]) * stride
+        if votes < min_pts:
+            break
+        pr, pt = divmod(peak, T)
+        rho = (pr + 1.0) * rho_step + rmin
+        d = np.abs(u[idx] * ct[pt] + v[idx] * st[pt] - rho)
+        inl = idx[d <= max(2.0 * rho_step, tol)]
+        if len(inl) < min_pts:
+            remaining[inl] = False
+            continue
+        # iterate LS (eq. 11) and inlier reassignment among the remaining points;
+        # grow from the longest contiguous run so crossing lines do not mix
+        for _it in range(4):
+            k, b = _ls_line(u[inl], v[inl])
+            res = np.abs(_perp(u[idx], v[idx], k, b))
+            cand = idx[res <= tol]
+            if len(cand) < min_pts:
+                break
+            inl = cand
+        used = False
+        for run in _runs(u[inl], max_gap):
+            ri_ = inl[run]
+            if len(ri_) < min_pts or u[ri_[-1]] - u[ri_[0]] < cfg.min_segment_px:
+                continue
+            # refit on the interior (ends near vertices are biased by the other arm)
+            ua, ub = u[ri_[0]], u[ri_[-1]]
+            core = ri_[(u[ri_] >= ua + trim) & (u[ri_] <= ub - trim)]
+            fit = core if len(core) >= min_pts else ri_
+            k2, b2 = _ls_line(u[fit], v[fit])
+            res2 = _perp(u[fit], v[fit], k2, b2)
+            # one robust pass: drop > 3 sigma residuals
+            s2 = float(np.sqrt(np.mean(res2**2)))
+            keep = np.abs(res2) <= max(3.0 * s2, 0.3)
+            if keep.sum() >= min_pts and not keep.all():
+                fit = fit[keep]
+                k2, b2 = _ls_line(u[fit], v[fit])
+                res2 = _perp(u[fit], v[fit], k2, b2)
+            segs.append(StripeSegment(k=k2, b=b2, u0=float(ua), u1=float(ub), count=int(len(fit)),
+                                      rms_px=float(np.sqrt(np.mean(res2**2)))))
+            remaining[ri_] = False
+            used = True
+        if not used:
+            remaining[inl] = False
+    segs.sort(key=lambda s_: s_.u0)
+    return _merge_collinear(segs, cfg)
+
+
+def _merge_collinear(segs: list[StripeSegment], cfg: StripeConfig) -> list[StripeSegment]:
+    out: list[StripeSegment] = []
+    for s_ in segs:
+        if out:
+            p = out[-1]
+            dang = abs(math.degrees(math.atan(s_.k) - math.atan(p.k)))
+            um = 0.5 * (p.u1 + s_.u0)
+            dv = abs(p.v_at(um) - s_.v_at(um)) / math.sqrt(1 + p.k**2)
+            if dang < 0.5 * cfg.min_turn_deg and dv < 2 * cfg.inlier_tol_px:
+                n = p.count + s_.count
+                out[-1] = StripeSegment(k=(p.k * p.count + s_.k * s_.count) / n, b=(p.b * p.count + s_.b * s_.count) / n,
+                                        u0=p.u0, u1=max(p.u1, s_.u1), count=n, rms_px=max(p.rms_px, s_.rms_px))
+                continue
+        out.append(s_)
+    return out
+
+
+def _intersect(a: StripeSegment, b: StripeSegment) -> np.ndarray:
+    """Eq. 12-13: ``u_f = (b2 - b1)/(k1 - k2)``, ``v_f = k1 u_f + b1``."""
+    if abs(a.k - b.k) < 1e-12:
+        return _NAN2.copy()
+    uf = (b.b - a.b) / (a.k - b.k)
+    return np.array([uf, a.k * uf + a.b])
+
+
+# ------------------------------------------------------------ wall ends
+def _wall_end_px(c: _Centres, sel: np.ndarray, seg: StripeSegment, toward_right: bool, camera, cfg: StripeConfig,
+                 vertex_u: float) -> np.ndarray:
+    """Sub-pixel end of a wall at a root gap, undistorted px (NaN if not measurable).
+
+    The column-summed stripe intensity along the wall falls from its plateau to
+    zero over the end; the 50 % crossing is the geometric end.
+    """
+    uu, vv = c.u[sel], c.v[sel]
+    if len(uu) < 8:
+        return _NAN2.copy()
+    order = np.argsort(uu)
+    uu, vv = uu[order], vv[order]
+    n_loc = min(len(uu), max(8, int(6 * cfg.stripe_sigma_px)))
+    uloc = uu[-n_loc:] if toward_right else uu[:n_loc]
+    vloc = vv[-n_loc:] if toward_right else vv[:n_loc]
+    kd, bd = _ls_line(uloc, vloc)  # local line, distorted pixels
+    v0, v1, u0, u1 = c.roi
+    end = uloc[-1] if toward_right else uloc[0]
+    span = int(math.ceil(4 * cfg.stripe_sigma_px + 4))
+    cols = np.arange(int(end) - span, int(end) + span + 1)
+    cols = cols[(cols >= u0) & (cols < u1)]
+    if len(cols) < 4:
+        return _NAN2.copy()
+    hw = int(math.ceil(3.0 * cfg.stripe_sigma_px * math.sqrt(1.0 + kd * kd)))
+    vline = kd * cols + bd
+    rows = np.rint(vline)[None, :].astype(np.int64) + np.arange(-hw, hw + 1)[:, None]
+    okr = (rows >= v0) & (rows < v1)
+    vals = c.med[np.clip(rows - v0, 0, c.med.shape[0] - 1), (cols - u0)[None, :]].astype(np.float64)
+    vals = np.where(okr, vals, 0.0)
+    bgc = np.minimum(vals[:2].mean(axis=0), vals[-2:].mean(axis=0))
+    mass = np.maximum(vals - bgc[None, :], 0.0).sum(axis=0)
+    inner = (cols <= end - 2) if toward_right else (cols >= end + 2)
+    if inner.sum() < 2:
+        return _NAN2.copy()
+    plateau = float(np.median(mass[inner]))
+    if plateau <= 0:
+        return _NAN2.copy()
+    f = mass / plateau
+    if toward_right:
+        idx = np.flatnonzero((f[:-1] >= 0.5) & (f[1:] < 0.5) & (cols[:-1] >= end - 3))
+        if len(idx) == 0:
+            return _NAN2.copy()
+        i = idx[0]
+    else:
+        idx = np.flatnonzero((f[:-1] < 0.5) & (f[1:] >= 0.5) & (cols[1:] <= end + 3))
+        if len(idx) == 0:
+            return _NAN2.copy()
+        i = idx[-1]
+    ue = cols[i] + (f[i] - 0.5) / (f[i] - f[i + 1]) * (cols[i + 1] - cols[i])
+    pe = np.array([[ue, kd * ue + bd]])
+    if camera is not None:
+        pe = _undistort(camera, pe)
+    # on the undistorted wall line: closest point
+    k, b = seg.k, seg.b
+    uq = (pe[0, 0] + k * (pe[0, 1] - b)) / (1 + k * k)
+    if toward_right and uq > vertex_u + 1.0 or (not toward_right) and uq < vertex_u - 1.0:
+        return _NAN2.copy()
+    return np.array([uq, k * uq + b])
+
+
+def _undistort(camera, px: np.ndarray) -> np.ndarray:
+    """Distorted -> undistorted pixel coordinates (ideal pinhole with the same K)."""
+    if camera is None or not np.any(camera.dist != 0.0):
+        return np.asarray(px, dtype=np.float64)
+    und = cv2.undistortPoints(
+        np.asarray(px, dtype=np.float64).reshape(-1, 1, 2), camera.K, camera.dist, P=camera.K,
+        criteria=(cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 12, 1e-10),
+    )
+    return und.reshape(-1, 2)
+
+
+# ------------------------------------------------------------ features
+def _profile_frame(top: StripeSegment | None, tri: PlaneTriangulator | None, pts: np.ndarray) -> np.ndarray:
+    """Feature points in a plate-aligned 2D frame: x along the top line, y = height (toward the sensor).
+
+    With a triangulator the frame is metric (mm, in the laser plane); without one
+    it is the image rotated so that the top line is horizontal (px, v up).
+    """
+    pts = np.asarray(pts, dtype=np.float64).reshape(-1, 2)
+    if tri is not None:
+        P = tri.triangulate_undistorted(pts)
+        if top is not None:
+            e = tri.triangulate_undistorted(top.endpoints())
+            ex = e[1] - e[0]
+        else:
+            ex = P[-1] - P[0]
+        ex = ex / max(np.linalg.norm(ex), 1e-12)
+        d = P[1] - P[0]
+        nrm = np.cross(ex, d)
+        if np.linalg.norm(nrm) < 1e-12:
+            return np.stack([P @ ex, np.zeros(len(P))], axis=1)
+        nrm /= np.linalg.norm(nrm)
+        ey = np.cross(nrm, ex)
+        if ey @ (-P.mean(axis=0)) < 0:  # toward the camera centre
+            ey = -ey
+        return np.stack([P @ ex, P @ ey], axis=1)
+    ang = math.atan(top.k) if top is not None else 0.0
+    c, s_ = math.cos(ang), math.sin(ang)
+    x = pts[:, 0] * c + pts[:, 1] * s_
+    y = -(-pts[:, 0] * s_ + pts[:, 1] * c)  # image v down -> height up
+    return np.stack([x, y], axis=1)
+
+
+def _vertices(segs: list[StripeSegment], cfg: StripeConfig) -> list[tuple[int, np.ndarray, float, bool]]:
+    """Adjacent-segment intersections (eq. 12-13): ``(i, point, turn_deg, connected)``."""
+    jgap = cfg.max_junction_gap_px or max(6.0 * cfg.stripe_sigma_px, 12.0)
+    out = []
+    for i in range(len(segs) - 1):
+        a, b = segs[i], segs[i + 1]
+        p = _intersect(a, b)
+        turn = math.degrees(math.atan(b.k) - math.atan(a.k))
+        gap = b.u0 - a.u1
+        reach = max(3.0 * cfg.stripe_sigma_px, 6.0) + 0.5 * max(gap, 0.0)
+        conn = bool(
+            np.all(np.isfinite(p))
+            and gap <= jgap
+            and abs(turn) >= cfg.min_turn_deg
+            and a.u1 - reach - 0.25 * (a.u1 - a.u0) <= p[0] <= b.u0 + reach + 0.25 * (b.u1 - b.u0)
+        )
+        out.append((i, p, turn, conn))
+    return out
+
+
+def _root_candidates(segs: list[StripeSegment], verts: list, cfg: StripeConfig, allow_gap: bool) -> list:
+    """``(depth_v, i_left_wall, i_right_wall, is_gap)`` for valleys and root gaps."""
+    jgap = cfg.max_junction_gap_px or max(6.0 * cfg.stripe_sigma_px, 12.0)
+    min_wall = max(cfg.min_segment_px, 6.0 * cfg.stripe_sigma_px)
+    kw = math.tan(math.radians(cfg.min_turn_deg))
+    cand = []
+    for i, p, turn, conn in verts:
+        a, b = segs[i], segs[i + 1]
+        if conn and turn < 0 and a.u1 - a.u0 >= min_wall and b.u1 - b.u0 >= min_wall:
+            cand.append((float(p[1]), i, i + 1, False))
+    if not allow_gap:
+        return cand
+    # root gap: a descending wall, then only short pieces (the backing seen through
+    # the gap), then an ascending wall, none of them joined by a vertex
+    for i in range(len(segs) - 1):
+        a = segs[i]
+        if a.k <= kw or a.u1 - a.u0 < min_wall or verts[i][3]:
+            continue
+        v_end = float(a.v_at(a.u1))
+        for j in range(i + 1, min(len(segs), i + 5)):
+            b = segs[j]
+            long_b = b.u1 - b.u0 >= min_wall
+            if b.k < -kw and long_b and not verts[j - 1][3]:
+                p = _intersect(a, b)
+                if np.all(np.isfinite(p)) and a.u1 - jgap <= p[0] <= b.u0 + jgap:
+                    cand.append((float(p[1]), i, j, True))
+                break
+            # pieces between the walls must be short or lie deeper than the wall
+            # ends (the backing seen through the gap)
+            deeper = float(b.v_at(0.5 * (b.u0 + b.u1))) > v_end + 2.0 * cfg.stripe_sigma_px
+            if long_b and not deeper:
+                break
+    return cand
+
+
+def process_stripe(
+    image: np.ndarray,
+    cfg: StripeConfig | None = None,
+    *,
+    camera=None,  # noqa: ANN001 - PinholeModel (duck-typed: K, dist)
+    triangulator: PlaneTriangulator | None = None,
+) -> StripeResult:
+    """Feature points of one line-laser stripe image.
+
+    Args:
+        image: (H, W) uint8 or uint16 grey stripe image.
+        cfg: Processing parameters (default :class:`StripeConfig`).
+        camera: Camera model with ``K`` (3, 3) and ``dist`` (5,) to undistort the
+            centre points; None = the image is distortion free.
+        triangulator: Maps undistorted pixels to camera points (mm) so that the
+            symmetry test runs in millimetres; None = in pixels.
+
+    Returns:
+        The :class:`StripeResult`. Image content never raises (a dark, empty or
+        glare-covered frame is a low-confidence result without a root point);
+        ``ValueError`` for an array that is not a 2D uint8/uint16 image.
+    """
+    t0 = time.perf_counter()
+    cfg = cfg or StripeConfig()
+    img = np.asarray(image)
+    if img.ndim != 2 or img.dtype not in (np.uint8, np.uint16):
+        raise ValueError(f"stripe image must be a 2D uint8 or uint16 array, got shape {img.shape} dtype {img.dtype}")
+    if min(img.shape) < 16:
+        raise ValueError(f"stripe image must be at least 16x16 px, got {img.shape}")
+    c = _centre_line(img, cfg)
+    if isinstance(c, str):
+        return _failed([c], t0)
+    flags: list[str] = ["glare"] if c.glare else []
+    cen = np.stack([c.u, c.v], axis=1)
+    cen_u = _undistort(camera, cen) if camera is not None else cen
+    info = dict(c.info)
+    if len(cen_u) < 2 * cfg.min_segment_px:
+        return _failed(flags + ["sparse"], t0, c.roi, info, centres=cen_u)
+    order = np.argsort(cen_u[:, 0], kind="stable")
+    cen_u = cen_u[order]
+    cu, cv = cen_u[:, 0], cen_u[:, 1]
+    segs = _extract_segments(cu, cv, cfg)
+    info["segments"] = len(segs)
+    if len(segs) < 2:
+        return _failed(flags + ["no_vertex"], t0, c.roi, info, centres=cen_u)
+    verts = _vertices(segs, cfg)
+    joint = cfg.joint
+    cand = _root_candidates(segs, verts, cfg, allow_gap=joint != "fillet")
+    if not cand:
+        res = _failed(flags + ["no_root"], t0, c.roi, info, joint="butt" if joint == "auto" else joint,
+                      centres=cen_u)
+        return StripeResult(**{**res.__dict__, "segments": tuple(segs)})
+    cand.sort(key=lambda x: -x[0])  # deepest (largest v) first
+    _, wl, wr, is_gap = cand[0]
+    A, B = segs[wl], segs[wr]
+    apex = _intersect(A, B)
+    root = apex.copy()
+    has_left = wl >= 1 and verts[wl - 1][3] and verts[wl - 1][2] > 0
+    has_right = wr + 1 < len(segs) and verts[wr][3] and verts[wr][2] > 0
+    if joint == "auto":
+        joint = "butt" if (has_left or has_right or is_gap) else "fillet"
+    gap_ends = np.full((2, 2), np.nan)
+    if is_gap:
+        tol2 = 2.0 * cfg.inlier_tol_px
+        sel_l = (cu >= A.u0 - 0.5) & (cu <= A.u1 + 0.5) & (np.abs(_perp(cu, cv, A.k, A.b)) <= tol2)
+        sel_r = (cu >= B.u0 - 0.5) & (cu <= B.u1 + 0.5) & (np.abs(_perp(cu, cv, B.k, B.b)) <= tol2)
+        el = _wall_end_px(c, order[sel_l], A, True, camera, cfg, apex[0])
+        er = _wall_end_px(c, order[sel_r], B, False, camera, cfg, apex[0])
+        gap_ends = np.stack([el, er])
+        info["gap"] = True
+        if np.all(np.isfinite(gap_ends)):
+            # first-order image estimate; the exact root centre at root level is the
+            # 3D midpoint of the two ends (structured_light.laser.feature_points_cam)
+            root = 0.5 * (gap_ends[0] + gap_ends[1])
+        else:
+            flags.append("gap_ends")
+    lines: dict = {}
+    left = right = _NAN2.copy()
+    if joint == "butt":
+        lines["wall_left"] = A.endpoints()
+        lines["wall_right"] = B.endpoints()
+        if has_left:
+            left = verts[wl - 1][1]
+            lines["top_left"] = segs[wl - 1].endpoints()
+        if has_right:
+            right = verts[wr][1]
+            lines["top_right"] = segs[wr + 1].endpoints()
+    else:
+        lines["arm_left"] = A.endpoints()
+        lines["arm_right"] = B.endpoints()
+    # ---------------------------------------------------------- confidence
+    conf = 1.0
+    min_wall = max(cfg.min_segment_px, 6.0 * cfg.stripe_sigma_px)
+    coverage = len(cu) / max(1.0, float(info.get("columns", len(cu))))
+    if coverage < 0.6:
+        flags.append("sparse")
+        conf *= max(0.0, coverage / 0.6)
+    rms = max(A.rms_px, B.rms_px)
+    if rms > 2.0 * cfg.expected_fit_px:
+        flags.append("rough")
+        conf *= math.exp(1.0 - (rms / (2.0 * cfg.expected_fit_px)) ** 2)
+    if min(A.u1 - A.u0, B.u1 - B.u0) < 2 * min_wall:
+        flags.append("short_walls")
+        conf *= 0.7
+    sym: dict = {}
+    if joint == "butt":
+        if np.all(np.isfinite(left)) and np.all(np.isfinite(right)) and np.all(np.isfinite(root)):
+            q = _profile_frame(segs[wl - 1], triangulator, np.vstack([left, root, right]))
+            (x1, y1), (x2, _y2), (x3, y3) = q
+            sym = {"dy13": float(y1 - y3), "dx2": float(x2 - 0.5 * (x1 + x3))}
+            # seed 004 eq. 3
+            if not (abs(sym["dy13"]) <= cfg.symmetry_t and abs(sym["dx2"]) <= cfg.symmetry_k):
+                flags.append("asymmetric")
+                conf *= 0.2
+        else:
+            flags.append("no_edges")
+            conf *= 0.6
+    if is_gap and "gap_ends" in flags:
+        conf *= 0.3
+    if c.glare:
+        conf *= 0.05 if c.glare_on_stripe else 0.25
+    ok = bool(np.all(np.isfinite(root)))
+    if not ok:
+        conf = 0.0
+    info.update(symmetry=sym, coverage=coverage, wall_rms_px=rms)
+    return StripeResult(
+        ok=ok,
+        confidence=float(np.clip(conf, 0.0, 1.0)),
+        joint=joint,
+        root_px=root,
+        left_px=left,
+        right_px=right,
+        apex_px=apex,
+        gap_ends_px=gap_ends,
+        lines=lines,
+        segments=tuple(segs),
+        centres_px=cen_u,
+        flags=tuple(flags),
+        roi=c.roi,
+        timing_ms=(time.perf_counter() - t0) * 1e3,
+        info=info,
+    )
+
+
+# ------------------------------------------------------------ synthetic images
+def render_synthetic_stripe(
+    size: tuple[int, int],
+    pieces: list[np.ndarray],
+    *,
+    sigma_px: float = 3.0,
+    peak_dn: float = 180.0,
+    background_dn: float = 6.0,
+    noise_dn: float = 1.0,
+    rng: np.random.Generator | None = None,
+    dtype: type = np.uint8,
+) -> np.ndarray:
+    """A stripe image of known polylines (tests and timing).
+
+    Args:
+        size: ``(width, height)`` in px.
+        pieces: Polylines, each (K, 2) vertices in px (u, v); a root gap is two
+            separate pieces.
+        sigma_px: Gaussian 1-sigma of the stripe profile across the line, px.
+        peak_dn: Peak grey value above the background (8-bit scale).
+        background_dn: Background level.
+        noise_dn: Gaussian noise 1-sigma (needs ``rng``).
+        rng: Random generator for the noise.
+        dtype: ``np.uint8`` or ``np.uint16`` (16-bit values are the 8-bit ones x 257).
+
+    Returns:
+        (H, W) image; the intensity at a pixel is ``peak * exp(-d^2 / 2 sigma^2)``
+        with ``d`` the distance to the nearest polyline.
+    """
+    W, H = size
+    uu, vv = np.meshgrid(np.arange(W, dtype=np.float32), np.arange(H, dtype=np.float32))
+    d2 = np.full((H, W), np.inf, np.float32)
+    for pc in pieces:
+        pc = np.asarray(pc, dtype=np.float64)
+        for (ua, va), (ub, vb) in zip(pc[:-1], pc[1:], strict=True):
+            lo_v = int(max(0, math.floor(min(va, vb) - 6 * sigma_px)))
+            hi_v = int(min(H, math.ceil(max(va, vb) + 6 * sigma_px) + 1))
+            lo_u = int(max(0, math.floor(min(ua, ub) - 6 * sigma_px)))
+            hi_u = int(min(W, math.ceil(max(ua, ub) + 6 * sigma_px) + 1))
+            if lo_v >= hi_v or lo_u >= hi_u:
+                continue
+            su, sv = uu[lo_v:hi_v, lo_u:hi_u], vv[lo_v:hi_v, lo_u:hi_u]
+            du, dv = ub - ua, vb - va
+            L2 = du * du + dv * dv
+            t = np.clip(((su - ua) * du + (sv - va) * dv) / max(L2, 1e-12), 0.0, 1.0)
+            dd = (su - (ua + t * du)) ** 2 + (sv - (va + t * dv)) ** 2
+            np.minimum(d2[lo_v:hi_v, lo_u:hi_u], dd.astype(np.float32), out=d2[lo_v:hi_v, lo_u:hi_u])
+    img = background_dn + peak_dn * np.exp(-d2 / np.float32(2.0 * sigma_px**2))
+    if rng is not None and noise_dn > 0:
+        img = img + rng.normal(0.0, noise_dn, img.shape).astype(np.float32)
+    scale, vmax = (257.0, 65535) if dtype == np.uint16 else (1.0, 255)
+    return np.clip(img * scale + 0.5, 0, vmax).astype(dtype)
