@@ -123,6 +123,16 @@ class RefineConfig(_Section):
     step_mm: float = 2.0
     standoff_mm: float = 150.0
     welding_noise: bool = False
+    end_margin_mm: float = Field(1.0, description="first/last station this far inside the coarse path's ends")
+    sensor_profile: str = Field("auto", description="laser sensor: auto (= the capture's rig profile) | reference | test")
+    laser_noise: str = Field("shop", description="simulated stripe radiometry: clean | shop | harsh")
+    seed: int = 0
+    joint: str = Field("auto", description="auto | butt | fillet (auto: from the coarse path, else per frame)")
+    min_confidence: float = Field(0.5, description="frames below this stripe confidence are not used")
+    outlier_mm: float = Field(0.25, description="seam points further than this from the fused path are rejected")
+    smoothing: float | None = Field(None, description="spline penalty lam; None = the paper's m = 1/(1 + h^3/6)")
+    corner_angle_deg: float = 20.0
+    scan_dir: str | None = Field(None, description="recorded rescan folder (docs/laser-format.md); None = simulate")
 
 
 class PoseConfig(_Section):
