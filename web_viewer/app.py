@@ -514,6 +514,7 @@ class ViewerApp:
         path, labels = recompute_coarse(
             points_base=res.points_base, labels=res.labels, plane=res.plane, config=res.config,
             depth_ratio=float(self.gui_ratio.value), smoothing=smooth if smooth > 0 else None,
+            joint=res.joint, plane2=res.plane2,
         )
         with self._lock:
             self.coarse, self.labels = path, labels

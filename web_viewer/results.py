@@ -45,6 +45,8 @@ class ResultSet:
         poses: Torch poses saved by the pipeline, or None.
         mesh: ``(vertices (V, 3), faces (F, 3))`` of the part (synthetic sets), or None.
         jobs: Job files in ``jobs/`` by file name.
+        joint: ``butt`` or ``fillet`` (from the saved segmentation).
+        plane2: (4,) fillet web plane, or None.
     """
 
     name: str
@@ -61,6 +63,8 @@ class ResultSet:
     poses: TorchPoses | None = None
     mesh: tuple[np.ndarray, np.ndarray] | None = None
     jobs: dict[str, Path] = field(default_factory=dict)
+    joint: str = "butt"
+    plane2: np.ndarray | None = None
 
 
 def is_result_dir(path: Path) -> bool:
@@ -194,6 +198,15 @@ def _plane(report: dict, meta: dict, points: np.ndarray, labels: np.ndarray) -> 
     return fit_plane(plate if len(plate) >= 3 else points)
 
 
+def _seg_value(report: dict, meta: dict, key: str) -> object:
+    """A segmentation value saved in ``cloud_meta.npz`` or ``report.json`` (``segmentation.*``)."""
+    if key in meta:
+        v = meta[key]
+        return v.item() if getattr(v, "ndim", 1) == 0 else v
+    seg = report.get("segmentation")
+    return seg.get(key) if isinstance(seg, dict) else None
+
+
 def _read_mesh(report: dict, folder: Path) -> tuple[np.ndarray, np.ndarray] | None:
     cap = report.get("capture_dir")
     if not cap:
@@ -240,6 +253,9 @@ def load_result_set(folder: Path) -> ResultSet:
     if len(labels) != len(points):
         raise ValueError(f"{folder}/cloud_meta.npz: {len(labels)} labels for {len(points)} points")
     plane = _plane(report, meta, points, labels)
+    joint = str(_seg_value(report, meta, "joint") or "butt")
+    p2 = _seg_value(report, meta, "plane2")
+    plane2 = np.asarray(p2, np.float64).reshape(4) if p2 is not None and np.asarray(p2).size == 4 else None
     coarse = read_path_csv(folder / "coarse_path.csv", source="coarse")
     fine = read_path_csv(folder / "fine_path.csv", source="fine") if (folder / "fine_path.csv").is_file() else None
     truth = None
@@ -263,4 +279,6 @@ def load_result_set(folder: Path) -> ResultSet:
         poses=_read_poses(folder / "poses.json"),
         mesh=_read_mesh(report, folder),
         jobs=jobs,
+        joint=joint,
+        plane2=plane2,
     )

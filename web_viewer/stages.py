@@ -7,31 +7,16 @@ torch poses from a path (``pose.step``), and the job export (``pose.export``).
 
 from __future__ import annotations
 
-import importlib
 import logging
-from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
-from scipy.spatial import cKDTree
 
 from globallocal.config import PipelineConfig
 from pointcloud.types import LABEL_GROOVE, LABEL_SEAM, SeamPath
 from pose.types import TorchPoses
 
 log = logging.getLogger(__name__)
-
-def _find(module: str, *names: str) -> Callable | None:
-    """The first function ``names`` of ``module`` that exists, else None."""
-    try:
-        mod = importlib.import_module(module)
-    except ImportError:
-        return None
-    for n in names:
-        fn = getattr(mod, n, None)
-        if callable(fn):
-            return fn
-    return None
 
 
 # ------------------------------------------------------------------ errors
@@ -45,27 +30,16 @@ def station_deviation(path: SeamPath, truth: SeamPath) -> np.ndarray:
     Returns:
         (M, 3) vectors ``path_point - closest_truth_point``, mm.
     """
-    p = np.asarray(path.points_base, np.float64)
-    t = np.asarray(truth.points_base, np.float64)
-    if len(p) == 0:
+    from globallocal.metrics import closest_on_polyline
+
+    if len(path) == 0:
         return np.zeros((0, 3))
-    _, idx = cKDTree(t).query(p)
-    best = p - t[idx]
-    best_d = np.linalg.norm(best, axis=1)
-    for off in (-1, 0):  # the two segments next to the closest vertex
-        i0 = np.clip(idx + off, 0, len(t) - 2)
-        a, b = t[i0], t[i0 + 1]
-        ab = b - a
-        u = np.clip(np.einsum("ij,ij->i", p - a, ab) / np.maximum(np.einsum("ij,ij->i", ab, ab), 1e-18), 0, 1)
-        dev = p - (a + u[:, None] * ab)
-        d = np.linalg.norm(dev, axis=1)
-        better = d < best_d
-        best[better], best_d[better] = dev[better], d[better]
-    return best
+    closest, _ = closest_on_polyline(path.points_base, truth.points_base)
+    return np.asarray(path.points_base, np.float64) - closest
 
 
 def accuracy(path: SeamPath, truth: SeamPath, *, within_mm: float = 1.0) -> dict:
-    """Accuracy of a path against the truth seam.
+    """Accuracy of a path against the truth seam (``globallocal.metrics.path_accuracy``).
 
     Args:
         path: The measured path.
@@ -73,21 +47,11 @@ def accuracy(path: SeamPath, truth: SeamPath, *, within_mm: float = 1.0) -> dict
         within_mm: Distance for completeness.
 
     Returns:
-        ``rmse_mm`` [x, y, z], ``max_mm`` [x, y, z], ``rmse_3d_mm``, ``completeness``
-        (fraction of the truth length within ``within_mm`` of the path).
+        ``rmse_mm`` [x, y, z], ``max_mm`` [x, y, z], ``rmse_3d_mm``, ``completeness``, ...
     """
-    dev = station_deviation(path, truth)
-    if len(dev) == 0:
-        return {"rmse_mm": [np.nan] * 3, "max_mm": [np.nan] * 3, "rmse_3d_mm": np.nan, "completeness": 0.0}
-    d_truth, _ = cKDTree(path.points_base).query(truth.points_base)
-    seg = np.linalg.norm(np.diff(truth.points_base, axis=0), axis=1)
-    covered = (d_truth[:-1] <= within_mm) & (d_truth[1:] <= within_mm)
-    return {
-        "rmse_mm": np.sqrt(np.mean(dev**2, axis=0)).tolist(),
-        "max_mm": np.abs(dev).max(axis=0).tolist(),
-        "rmse_3d_mm": float(np.sqrt(np.mean(np.sum(dev**2, axis=1)))),
-        "completeness": float(seg[covered].sum() / max(seg.sum(), 1e-12)),
-    }
+    from globallocal.metrics import path_accuracy
+
+    return path_accuracy(path.points_base, truth.points_base, within_mm=within_mm)
 
 
 # ------------------------------------------------------------ coarse stage
@@ -99,8 +63,10 @@ def recompute_coarse(
     config: PipelineConfig,
     depth_ratio: float,
     smoothing: float | None,
+    joint: str = "butt",
+    plane2: np.ndarray | None = None,
 ) -> tuple[SeamPath, np.ndarray]:
-    """Re-run the seam-point rule and the path fit on a segmented cloud.
+    """Re-run the seam points (``pointcloud.seam``) and the path fit (``pointcloud.path``) on a segmented cloud.
 
     Args:
         points_base: (N, 3) cloud, mm.
@@ -108,97 +74,29 @@ def recompute_coarse(
         plane: (4,) main plate plane ``(nx, ny, nz, d)``, unit normal out of the material.
         config: The pipeline configuration (seam and path sections).
         depth_ratio: Keep groove points with depth >= ratio x h_max (paper: 0.92).
-        smoothing: Spline smoothing weight m in (0, 1]; None = the paper's
+        smoothing: Spline smoothing factor m in (0, 1]; None = the paper's
             ``m = 1 / (1 + h^3 / 6)``.
+        joint: ``butt`` or ``fillet``.
+        plane2: (4,) fillet web plane, or None.
 
     Returns:
         ``(path, labels)``: the coarse path and the relabelled (N,) labels (seam
         points are the groove points that pass the rule).
+
+    Raises:
+        pointcloud.errors.SeamStageError: no seam passes the rule, or the seam is too short.
     """
-    seam_cfg = config.seam.model_copy(update={"depth_ratio": float(depth_ratio)})
-    path_cfg = config.path.model_copy(update={"smoothing": smoothing})
-    seam_fn = _find("pointcloud.seam", "seam_points", "extract_seam_points")
-    fit_fn = _find("pointcloud.path", "fit_path", "fit_seam_path")
-    if seam_fn is not None and fit_fn is not None:  # pragma: no cover - depends on the coarse stage
-        return _real_coarse(seam_fn, fit_fn, points_base, labels, plane, seam_cfg, path_cfg)
-    return _fallback_coarse(points_base, labels, plane, seam_cfg, path_cfg)
-
-
-def _real_coarse(seam_fn, fit_fn, points, labels, plane, seam_cfg, path_cfg):  # noqa: ANN001, ANN202
+    from pointcloud.path import fit_path
+    from pointcloud.seam import extract_seam_points
     from pointcloud.types import Segmentation
 
-    n = np.asarray(plane[:3], np.float64)
-    depth = -(points @ n + plane[3])
-    cand = np.isin(labels, (LABEL_GROOVE, LABEL_SEAM))
-    seg_labels = np.where(labels == LABEL_SEAM, LABEL_GROOVE, labels).astype(np.int8)
-    seg = Segmentation(labels=seg_labels, plane=np.asarray(plane, np.float64), depth_mm=np.where(cand, depth, 0.0))
-    seam = seam_fn(points, seg, config=seam_cfg)
-    seam_mask = getattr(seam, "mask", None)
-    seam_pts = getattr(seam, "points_base", seam)
-    path = fit_fn(np.asarray(seam_pts), config=path_cfg, normal=n)
-    new_labels = seg_labels.copy()
-    if seam_mask is not None:
-        new_labels[np.asarray(seam_mask)] = LABEL_SEAM
-    return path, new_labels
-
-
-def _fallback_coarse(points, labels, plane, seam_cfg, path_cfg):  # noqa: ANN001, ANN202
-    """Stand-in coarse stage: local depth rule, principal-axis ordering, smoothing splines."""
-    from scipy.interpolate import make_smoothing_spline
-
-    n = np.asarray(plane[:3], np.float64)
-    cand_idx = np.flatnonzero(np.isin(labels, (LABEL_GROOVE, LABEL_SEAM)))
-    if len(cand_idx) < 10:
-        raise ValueError(f"only {len(cand_idx)} groove points: no seam to fit")
-    cand = points[cand_idx]
-    depth = -(cand @ n + plane[3])
-    c = cand.mean(axis=0)
-    flat = cand - np.outer((cand - c) @ n, n)
-    _, _, vt = np.linalg.svd(flat - flat.mean(axis=0), full_matrices=False)
-    axis = vt[0]
-    t = (cand - c) @ axis
-    # h_max per window along the seam direction (robust percentile)
-    win = max(seam_cfg.window_mm, 1.0)
-    bins = np.floor((t - t.min()) / win).astype(np.int64)
-    hmax = np.zeros(bins.max() + 1)
-    for b in np.unique(bins):
-        hmax[b] = np.percentile(depth[bins == b], seam_cfg.hmax_percentile)
-    keep = depth >= seam_cfg.depth_ratio * hmax[bins]
-    if keep.sum() < 10:
-        raise ValueError("fewer than 10 seam points pass the depth rule")
+    seg = Segmentation(labels=np.asarray(labels, np.int8), plane=np.asarray(plane, np.float64), joint=joint,
+                       plane2=None if plane2 is None else np.asarray(plane2, np.float64))
+    seam = extract_seam_points(points_base, seg, depth_ratio=float(depth_ratio), config=config.seam)
+    path = fit_path(seam.points_base, normal=seam.normal, confidence=seam.confidence, smoothing=smoothing,
+                    config=config.path)
     new_labels = np.where(labels == LABEL_SEAM, LABEL_GROOVE, labels).astype(np.int8)
-    new_labels[cand_idx[keep]] = LABEL_SEAM
-    sp, st = cand[keep], t[keep]
-    # average into 0.5 mm bins along t so the spline abscissa is strictly increasing
-    b = np.floor((st - st.min()) / 0.5).astype(np.int64)
-    ub, inv = np.unique(b, return_inverse=True)
-    cnt = np.bincount(inv).astype(np.float64)
-    tb = np.bincount(inv, st) / cnt
-    pb = np.stack([np.bincount(inv, sp[:, k]) / cnt for k in range(3)], axis=1)
-    if len(ub) < 5:
-        raise ValueError("seam shorter than 2.5 mm")
-    h = float(np.mean(np.diff(tb)))
-    m = path_cfg.smoothing if path_cfg.smoothing is not None else 1.0 / (1.0 + h**3 / 6.0)
-    m = float(np.clip(m, 1e-6, 1.0))
-    lam = (1.0 - m) / m  # m sum (y - f)^2 + (1 - m) int f''^2  ->  lam = (1 - m) / m
-    splines = [make_smoothing_spline(tb, pb[:, k], lam=max(lam, 1e-12)) for k in range(3)]
-    dense_t = np.linspace(tb[0], tb[-1], max(int((tb[-1] - tb[0]) / 0.05), 10))
-    dense = np.stack([s(dense_t) for s in splines], axis=1)
-    s_dense = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(dense, axis=0), axis=1))])
-    s_out = np.arange(0.0, s_dense[-1], path_cfg.step_mm)
-    t_out = np.interp(s_out, s_dense, dense_t)
-    pts = np.stack([s(t_out) for s in splines], axis=1)
-    tan = np.stack([s.derivative()(t_out) for s in splines], axis=1)
-    tan /= np.maximum(np.linalg.norm(tan, axis=1, keepdims=True), 1e-12)
-    path = SeamPath(
-        points_base=pts,
-        tangents_base=tan,
-        arc_length_mm=s_out,
-        normals_base=np.tile(n, (len(pts), 1)),
-        confidence=np.ones(len(pts)),
-        source="coarse",
-        info={"smoothing_m": m, "h_mm": h, "n_seam_points": int(keep.sum()), "fallback": True},
-    )
+    new_labels[np.asarray(seam.mask, bool)] = LABEL_SEAM
     return path, new_labels
 
 
