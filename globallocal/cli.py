@@ -169,8 +169,15 @@ def demo(
             capture, wp = simulate_capture(cfg, progress=adv)
         write_capture_set(capture, capture_dir, force=True)
         console.print(f"simulated {workpiece} ({profile} profile) -> {capture_dir}")
-        view = "" if no_view else " (no viewer yet either)"
-        console.print(f"the decode, seam and pose stages are not built yet: the demo stops after simulating{view}")
+        from globallocal.pipeline import run_capture
+
+        results_dir = out / "results"
+        steps = ("load", "decode", "preprocess", "segment", "seam_points", "path", "accuracy", "write")
+        with task("run", len(steps)) as adv:
+            report = run_capture(capture_dir, PipelineConfig(simulate=cfg), results_dir, progress=lambda name: adv(1))
+        console.print(_summary_line(report, results_dir), highlight=False)
+        if not no_view:
+            _serve_viewer(results_dir, host="127.0.0.1", port=8080, max_points=300_000)
 
     _run_guarded(_do)
 
@@ -272,6 +279,88 @@ def plan_passes_cmd(
             console.print(f"{f}: " + ", ".join(str(p) for p in files))
 
     _run_guarded(_do)
+
+
+def _result_targets(capture_dirs: list[Path], out: Path) -> list[tuple[Path, Path]]:
+    """(capture_dir, results_dir) pairs: ``out`` itself for one set, ``out/<folder name>`` for several."""
+    if len(capture_dirs) == 1:
+        return [(capture_dirs[0], out)]
+    pairs, seen = [], {}
+    for d in capture_dirs:
+        base = Path(d).resolve().name or "set"
+        k = seen[base] = seen.get(base, 0) + 1
+        pairs.append((d, out / (base if k == 1 else f"{base}-{k}")))
+    return pairs
+
+
+def _run_one(capture_dir: Path, out_dir: Path, cfg: PipelineConfig, *, force: bool) -> tuple[str, str]:
+    """Run one set; returns ``(status, message)`` with status ok | skipped | failed. Never raises."""
+    from globallocal.pipeline import run_capture
+
+    try:
+        if out_dir.exists() and not out_dir.is_dir():
+            raise UserError(f"output path {out_dir} exists and is not a directory")
+        if out_dir.is_dir() and any(out_dir.iterdir()) and not force:
+            if (out_dir / "report.json").is_file():
+                return "skipped", f"results exist in {out_dir} (--force to re-run)"
+            raise UserError(f"output directory {out_dir} is not empty; pass --force to replace it")
+        steps = ("load", "decode", "preprocess", "segment", "seam_points", "path", "accuracy", "write")
+        with task(capture_dir.name, len(steps)) as adv:
+            report = run_capture(capture_dir, cfg, out_dir, progress=lambda name: adv(1))
+    except (ValueError, UserError, OSError) as exc:
+        return "failed", str(exc).splitlines()[0] if str(exc) else type(exc).__name__
+    except Exception as exc:  # a bug in one set must not stop the others
+        log.debug("run %s failed", capture_dir, exc_info=True)
+        return "failed", f"internal error {type(exc).__name__}: {str(exc).splitlines()[0] if str(exc) else ''}"
+    return "ok", _summary_line(report, out_dir)
+
+
+def _summary_line(report: dict, out_dir: Path) -> str:
+    c = report.get("counts", {})
+    t = report.get("timings_s", {})
+    msg = (
+        f"{report.get('joint', '?')} joint, seam {report.get('path', {}).get('length_mm', 0.0):.1f} mm, "
+        f"{c.get('corners', 0)} corner(s); decode {t.get('decode', 0.0):.2f} s, "
+        f"segment + seam points + path {1000 * t.get('coarse', 0.0):.0f} ms"
+    )
+    acc = report.get("accuracy", {}).get("coarse")
+    if acc:
+        r = acc["rmse_mm"]
+        msg += (
+            f"; vs truth RMSE x/y/z {r[0]:.3f}/{r[1]:.3f}/{r[2]:.3f} mm, max {max(acc['max_mm']):.3f} mm, "
+            f"complete {100 * acc['completeness']:.1f} %"
+        )
+    return f"{msg} -> {out_dir}"
+
+
+@app.command(
+    help=(
+        "Run the pipeline on capture sets: decode, segmentation, seam points, coarse path "
+        "(results folder layout: docs/results-format.md).\n\n"
+        "With several capture sets, each gets RESULTS/<capture folder name>; a set that fails is "
+        "reported and the others still run.\n\n"
+        "Example: globallocal run /tmp/z --out results/z"
+    )
+)
+def run(
+    capture_dirs: Annotated[list[Path], typer.Argument(help="Capture set folder(s).")],
+    out: Annotated[Path, typer.Option("--out", "-o", help="Results folder (a sub-folder per set if several).")],
+    config: Annotated[Path | None, typer.Option("--config", help="Pipeline config JSON.")] = None,
+    force: Annotated[bool, typer.Option("--force", help="Replace existing results.")] = False,
+) -> None:
+    cfg = _run_guarded(_load_config, config)
+    failed = 0
+    for capture_dir, out_dir in _result_targets(list(capture_dirs), out):
+        status, msg = _run_one(capture_dir, out_dir, cfg, force=force)
+        if status == "failed":
+            failed += 1
+            console.print(f"[bold red]error:[/] {capture_dir}: {msg}", highlight=False)
+        else:
+            console.print(f"{capture_dir.name}: {status}: {msg}", highlight=False)
+    if failed:
+        if len(capture_dirs) > 1:
+            console.print(f"{failed} of {len(capture_dirs)} capture set(s) failed", highlight=False)
+        raise typer.Exit(2)
 
 
 def main() -> None:
