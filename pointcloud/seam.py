@@ -278,7 +278,8 @@ def _butt_seam(P: np.ndarray, labels: np.ndarray, normals: np.ndarray | None, pl
             f"no seam: no section of {kw['bin_mm']} mm has {kw['min_section_points']} seam points"
         )
     balance = np.minimum(cl, cr) / np.maximum(np.maximum(cl, cr), 1.0)
-    conf = np.clip(cnt / (2.0 * np.median(cnt[keep])), 0.0, 1.0) * (0.5 + 0.5 * np.clip(2.0 * balance, 0.0, 1.0))
+    # confidence: enough points (vs the typical section) and both walls seen
+    conf = np.clip(cnt / np.median(cnt[keep]), 0.0, 1.0) * (0.5 + 0.5 * np.clip(2.0 * balance, 0.0, 1.0))
     t_sec = t_lo + (np.arange(n_bins) + 0.5) * kw["bin_mm"]
     # the section's own t: mean of its seam points (ends are partial sections)
     t_mean = np.bincount(bb, t[band], minlength=n_bins) / np.maximum(cnt, 1e-12)
