@@ -363,6 +363,60 @@ def run(
         raise typer.Exit(2)
 
 
+@app.command(
+    help=(
+        "Benchmark: simulate the workpiece suite with K seeds, run the whole pipeline, write bench.md, "
+        "bench.json and plots (the project's version of the paper's Tables 1 and 2).\n\n"
+        "Example: globallocal bench --profile test --seeds 1 --out results/bench-test"
+    )
+)
+def bench(
+    out: Annotated[Path, typer.Option("--out", "-o", help="Folder for bench.md, bench.json and the plots.")],
+    profile: Annotated[str, typer.Option(help="Rig profile: test | reference")] = "test",
+    seeds: Annotated[int, typer.Option(help="Seeds per workpiece.")] = 3,
+    noise: Annotated[str, typer.Option(help="Noise profile: shop | harsh | clean")] = "shop",
+    workpieces: Annotated[
+        list[str] | None, typer.Option("--workpieces", "-w", help="Workpieces (repeatable; default: all four).")
+    ] = None,
+    config: Annotated[Path | None, typer.Option("--config", help="Pipeline config file.")] = None,
+    keep: Annotated[bool, typer.Option("--keep", help="Keep every run's results folder under OUT/runs.")] = False,
+) -> None:
+    from globallocal.bench import BENCH_WORKPIECES, run_bench
+    from structured_light.render import get_noise_profile
+    from structured_light.rig import get_profile
+    from structured_light.workpieces import PRESETS, WORKPIECE_KINDS
+
+    def _do() -> None:
+        get_profile(profile)
+        get_noise_profile(noise)
+        wps = tuple(workpieces or BENCH_WORKPIECES)
+        bad = [w for w in wps if w not in WORKPIECE_KINDS and w not in PRESETS]
+        if bad:
+            raise UserError(f"unknown workpiece {bad[0]!r}; choose from {', '.join((*WORKPIECE_KINDS, *PRESETS))}")
+        cfg = _load_config(config)
+        n = len(wps) * seeds
+        cmd = " ".join(["globallocal", "bench", "--profile", profile, "--seeds", str(seeds), "--noise", noise]
+                       + [f"-w {w}" for w in (workpieces or [])] + ["--out", str(out)])
+        with task("bench", n) as adv:
+            state = {"first": True}
+
+            def _progress(label: str) -> None:
+                if not state["first"]:
+                    adv(1)
+                state["first"] = False
+                log.info("bench: %s", label)
+
+            result = run_bench(profile=profile, seeds=seeds, noise=noise, workpieces=wps, out=out, cfg=cfg,
+                               keep_sets=keep, progress=_progress, command=cmd)
+            adv(1)
+        console.print((out / "bench.md").read_text(), markup=False, highlight=False)
+        fails = sum(len(a["failures"]) for a in result["aggregate"].values())
+        if fails:
+            _fail(f"{fails} benchmark run(s) failed; see {out / 'bench.md'}", 1)
+
+    _run_guarded(_do)
+
+
 def main() -> None:
     app()
 
