@@ -6,10 +6,10 @@ with centres at integers, lengths in mm, ``T_a_b`` maps frame ``b`` to ``a``.
 
 Steps (seed 000 section 2.2, eq. 2-5; seed 002's rig):
 
-* **Board corners** - :func:`detect_checkerboard`: ``cv2.findChessboardCornersSB``
-  (on a half-size copy of large frames), the corner order made canonical
-  (handedness and the dark first square), then ``cv2.cornerSubPix`` at full
-  resolution.
+* **Board corners** - :func:`detect_checkerboard`: ``cv2.findChessboardCorners``
+  (``cv2.findChessboardCornersSB`` when it fails; on a half-size copy of large
+  frames), the corner order made canonical (handedness and the dark first
+  square), then ``cv2.cornerSubPix`` and a saddle-point fit at full resolution.
 * **Camera intrinsics** - :func:`calibrate_camera`: ``cv2.calibrateCameraExtended``
   (Zhang's method with Brown-Conrady distortion ``k1 k2 p1 p2 k3``), per-view
   RMS reprojection errors, views far above the median dropped one at a time
@@ -171,12 +171,13 @@ def detect_checkerboard(image: np.ndarray, board: Checkerboard, *, refine: bool 
     if w > 1600:
         scale = 0.5
         det = cv2.resize(img8, (w // 2, h // 2), interpolation=cv2.INTER_AREA)
-    flags = cv2.CALIB_CB_NORMALIZE_IMAGE | cv2.CALIB_CB_ACCURACY
-    ok, c = cv2.findChessboardCornersSB(det, board.pattern_size, flags=flags)
+    # the classic detector is 20-50x faster than the SB one; both are refined below
+    ok, c = cv2.findChessboardCorners(
+        det, board.pattern_size,
+        flags=cv2.CALIB_CB_ADAPTIVE_THRESH | cv2.CALIB_CB_NORMALIZE_IMAGE | cv2.CALIB_CB_FAST_CHECK,
+    )
     if not ok:
-        ok, c = cv2.findChessboardCorners(
-            det, board.pattern_size, flags=cv2.CALIB_CB_ADAPTIVE_THRESH | cv2.CALIB_CB_NORMALIZE_IMAGE
-        )
+        ok, c = cv2.findChessboardCornersSB(det, board.pattern_size, flags=cv2.CALIB_CB_NORMALIZE_IMAGE)
     if not ok or c is None or len(c) != board.n_corners:
         return None
     c = c.reshape(-1, 2).astype(np.float64)
