@@ -249,6 +249,11 @@ def read_capture_set(
     """
     folder = Path(folder)
     manifest = read_manifest(folder)
+    if manifest.get("kind", "scan") == "calibration":
+        raise ValueError(
+            f"{folder} is a calibration capture set (kind 'calibration'), not a scan: "
+            f"use `globallocal calibrate cameras|projector|laser|hand-eye {folder}`"
+        )
     patterns = []
     files = []
     for i, entry in enumerate(manifest["patterns"]):
