@@ -49,7 +49,7 @@ class PreprocessConfig(_Section):
     crop_max_mm: tuple[float, float, float] | None = Field(
         (150.0, 150.0, 150.0), description="working volume, upper corner (base frame); None = unbounded"
     )
-    grid_step_mm: float = Field(0.4, ge=0.0, description="point spacing of the image-grid down-sampling (0 = every pixel)")
+    grid_step_mm: float = Field(0.5, ge=0.0, description="point spacing of the image-grid down-sampling (0 = every pixel)")
     voxel_mm: float = Field(0.0, ge=0.0, description="voxel down-sampling after the grid (0 = off)")
     outlier_method: str = Field("grid", description="grid (image neighbours) | open3d (k-d tree)")
     outlier_k: int = Field(2, ge=1, le=8, description="grid neighbours averaged by the outlier statistic")

@@ -43,6 +43,7 @@ from structured_light.laser import (
     get_laser_sensor,
     measure_frame,
     plan_rescan,
+    plan_stations,
 )
 from structured_light.stripe import process_stripe
 
@@ -99,32 +100,58 @@ def refine_path(
     t0 = time.perf_counter()
     if plan is None:
         plan = plan_rescan(coarse, sensor=sensor, step_mm=cfg.step_mm, standoff_mm=cfg.standoff_mm,
-                           end_margin_mm=cfg.end_margin_mm)
+                           end_margin_mm=cfg.end_margin_mm, end_search_mm=cfg.end_search_mm,
+                           end_search_step_mm=cfg.end_search_step_mm)
     t_plan = time.perf_counter() - t0
     jt = _joint_of(coarse, cfg, joint)
     scfg = sensor.stripe_config(joint=jt)
     meas: list[FrameMeasurement] = []
+    masses: list[float] = []
+    kinds: list[int] = []
     stripe_ms: list[float] = []
-    t_scan = 0.0
-    t_stripe = 0.0
-    it = scanner.scan(plan)
-    while True:
-        ts = time.perf_counter()
-        try:
-            frame = next(it)
-        except StopIteration:
-            break
-        t_scan += time.perf_counter() - ts
-        ts = time.perf_counter()
-        res = process_stripe(frame.image, scfg, camera=sensor.camera, triangulator=sensor)
-        m = measure_frame(res, sensor, frame.T_base_flange, index=frame.index, station_mm=frame.station_mm)
-        t_stripe += time.perf_counter() - ts
-        stripe_ms.append(res.timing_ms)
-        meas.append(m)
-        if progress is not None:
-            progress(1)
+    timer = {"scan": 0.0, "stripe": 0.0}
+
+    def run(p: RescanPlan, first: int) -> None:
+        it = scanner.scan(p, first_index=first)
+        j = 0
+        while True:
+            ts = time.perf_counter()
+            try:
+                frame = next(it)
+            except StopIteration:
+                break
+            timer["scan"] += time.perf_counter() - ts
+            ts = time.perf_counter()
+            res = process_stripe(frame.image, scfg, camera=sensor.camera, triangulator=sensor)
+            m = measure_frame(res, sensor, frame.T_base_flange, index=frame.index, station_mm=frame.station_mm)
+            timer["stripe"] += time.perf_counter() - ts
+            stripe_ms.append(res.timing_ms)
+            meas.append(m)
+            masses.append(float(res.info.get("root_mass", 0.0)) if res.ok else 0.0)
+            kinds.append(int(p.kind[j]) if len(p.kind) > j else 0)
+            j += 1
+            if progress is not None:
+                progress(1)
+
+    run(plan, 0)
     if not meas:
         raise ValueError("the laser scanner delivered no frames")
+    # seam ends: where the stripe's mass fraction across the part's end falls to 1/2
+    ends: dict = {"start": None, "end": None}
+    if cfg.end_search_mm > 0:
+        for side in ("start", "end"):
+            for _round in range(3):
+                est = _end_estimate(meas, masses, kinds, side, sensor.sheet_sigma_mm, cfg.min_confidence)
+                ends[side] = est
+                if est is None or est["transition"] or not scanner.can_replan:
+                    break
+                lo, hi = sorted((est["s_in"], est["s_out"]))
+                if hi - lo <= 0.15:
+                    break
+                extra = lo + (hi - lo) * np.array([0.25, 0.5, 0.75])
+                kind = np.full(3, 1 if side == "start" else 2, np.int8)
+                run(plan_stations(coarse, extra, sensor=sensor, standoff_mm=cfg.standoff_mm, kind=kind,
+                                  step_mm=cfg.step_mm), len(meas))
     ts = time.perf_counter()
     # joint by majority of the frames with a point when not given
     if jt == "auto":
@@ -136,6 +163,7 @@ def refine_path(
     fcfg = FusionConfig(min_confidence=cfg.min_confidence, outlier_mm=cfg.outlier_mm, smoothing=cfg.smoothing,
                         corner_angle_deg=cfg.corner_angle_deg)
     fine0, _ = fuse_seam_points(coarse, roots, conf, cfg=fcfg)
+    s_range = (None, None)
     grooves = {k: np.full(len(meas), np.nan) for k in GROOVE_KEYS}
     normals = np.full((len(meas), 3), np.nan)
     okm = [i for i, m in enumerate(meas) if m.ok]
@@ -149,7 +177,10 @@ def refine_path(
             for k in GROOVE_KEYS:
                 grooves[k][i] = g[k]
             normals[i] = nrm
-    fine, finfo = fuse_seam_points(coarse, roots, conf, normals_base=normals, grooves=grooves, cfg=fcfg)
+    s_range = (None if ends["start"] is None else ends["start"]["s_edge"],
+               None if ends["end"] is None else ends["end"]["s_edge"])
+    fine, finfo = fuse_seam_points(coarse, roots, conf, normals_base=normals, grooves=grooves, cfg=fcfg,
+                                   s_range=s_range)
     t_fuse = time.perf_counter() - ts
     rejected = []
     low = set(finfo["rejected_low_confidence"])
@@ -177,10 +208,12 @@ def refine_path(
         "stripe_ms_max": float(np.max(stripe_ms)),
         "joint": jt,
         "corners": int(len(fine.corner_indices)),
+        "ends": {k: (None if v is None else {kk: (round(float(vv), 4) if isinstance(vv, float) else vv)
+                                             for kk, vv in v.items()}) for k, v in ends.items()},
         "timings_s": {
             "plan": t_plan,
-            "scan": t_scan,
-            "stripe": t_stripe,
+            "scan": timer["scan"],
+            "stripe": timer["stripe"],
             "fusion": t_fuse,
             "rescan": time.perf_counter() - t_all,
         },
@@ -188,13 +221,63 @@ def refine_path(
             {"index": m.index, "station_mm": None if not math.isfinite(m.station_mm) else round(m.station_mm, 4),
              "ok": m.ok, "confidence": round(m.confidence, 4), "flags": list(m.flags),
              "root_base": None if not m.ok else [round(float(x), 5) for x in m.root_base],
-             "accepted": bool(finfo["accepted"][i])}
+             "accepted": bool(finfo["accepted"][i]), "kind": kinds[i]}
             for i, m in enumerate(meas)
         ],
     }
     log.info("fine path: %d/%d frames used, stripe %.2f ms median, %.2f s total", stats["frames_used"],
              len(meas), stats["stripe_ms_median"], stats["timings_s"]["rescan"])
     return fine, stats
+
+
+def _end_estimate(meas: list[FrameMeasurement], masses: list[float], kinds: list[int], side: str,
+                  sigma_mm: float, min_conf: float) -> dict | None:
+    """Seam end from the stripe mass fraction ``f`` of frames around one end.
+
+    With a Gaussian sheet of 1-sigma ``sigma_mm`` straddling the part's end face,
+    ``f = Phi((s_edge - s) / sigma)`` (end side; mirrored at the start), so
+    frames in the transition give ``s_edge = s + sigma Phi^-1(f)``. Returns None
+    when the search frames do not bracket an end.
+    """
+    from scipy.stats import norm
+
+    s = np.array([m.station_mm for m in meas])
+    ok = np.array([m.ok and "glare" not in m.flags for m in meas])
+    kd = np.array(kinds)
+    mass = np.array(masses)
+    reg = np.flatnonzero((kd == 0) & ok & np.isfinite(s) & np.array([m.confidence >= min_conf for m in meas]))
+    if len(reg) < 3:
+        return None
+    reg = reg[np.argsort(s[reg])]
+    ref_idx = reg[:5] if side == "start" else reg[-5:]
+    ref = float(np.median(mass[ref_idx]))
+    if ref <= 0:
+        return None
+    usable = np.isfinite(s) & ~np.array(["glare" in m.flags for m in meas])
+    f = np.where(ok, mass / ref, 0.0)
+    idx = np.flatnonzero(usable)
+    order = idx[np.argsort(s[idx])]
+    if side == "start":
+        order = order[::-1]  # from inside outward
+    seq_s, seq_f = s[order], f[order]
+    # outermost frame still on the part, then the next one outward
+    inner = np.flatnonzero(seq_f >= 0.5)
+    if len(inner) == 0:
+        return None
+    # the on-part run starting from the innermost frames
+    k = 0
+    while k + 1 < len(seq_f) and seq_f[k + 1] >= 0.5:
+        k += 1
+    if k + 1 >= len(seq_f):
+        return None
+    s_in, s_out = float(seq_s[k]), float(seq_s[k + 1])
+    sign = 1.0 if side == "end" else -1.0
+    tr = (seq_f > 0.4) & (seq_f < 0.95) & (np.abs(seq_s - 0.5 * (s_in + s_out)) <= abs(s_out - s_in) + 0.5)
+    if tr.any():
+        est = seq_s[tr] + sign * sigma_mm * norm.ppf(np.clip(seq_f[tr], 1e-3, 1 - 1e-3))
+        return {"s_edge": float(np.mean(est)), "s_in": s_in, "s_out": s_out, "transition": True,
+                "frames": int(tr.sum())}
+    return {"s_edge": 0.5 * (s_in + s_out), "s_in": s_in, "s_out": s_out, "transition": False, "frames": 0}
 
 
 # ------------------------------------------------------------ helpers

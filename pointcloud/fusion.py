@@ -356,6 +356,7 @@ def fuse_seam_points(
     normals_base: np.ndarray | None = None,
     grooves: dict | None = None,
     cfg: FusionConfig | None = None,
+    s_range: tuple[float | None, float | None] | None = None,
 ) -> tuple[SeamPath, dict]:
     """The fine seam path from per-frame seam points.
 
@@ -366,6 +367,9 @@ def fuse_seam_points(
         normals_base: (N, 3) measured joint normals per frame (NaN = unknown).
         grooves: Dict of (N,) groove values per frame (``GROOVE_KEYS``).
         cfg: Fusion parameters.
+        s_range: ``(start, end)`` of the seam as arc lengths along the coarse
+            path (measured seam ends; may lie outside ``[0, L]``); None or a None
+            entry = the coarse path's end.
 
     Returns:
         ``(fine, info)``: the fine :class:`SeamPath` (``source='fine'``) and a dict
@@ -391,20 +395,36 @@ def fuse_seam_points(
             "need at least 3 to fit the fine path"
         )
     cpts = np.asarray(coarse.points_base, dtype=np.float64)
+    c_arc = np.asarray(coarse.arc_length_mm, dtype=np.float64)
+    # the coarse path continued 20 mm along its end tangents, so points beyond its
+    # ends get an arc-length parameter outside [0, L] instead of a clamped one
+    EXT = 20.0
+    d0 = cpts[1] - cpts[0]
+    d0 /= np.linalg.norm(d0)
+    d1 = cpts[-1] - cpts[-2]
+    d1 /= np.linalg.norm(d1)
+    cext = np.vstack([cpts[0] - EXT * d0, cpts, cpts[-1] + EXT * d1])
     s_all = np.full(n, np.nan)
-    s_all[idx], _ = project_to_polyline(R[idx], cpts)
+    s_all[idx], _ = project_to_polyline(R[idx], cext)
+    s_all[idx] += c_arc[0] - EXT
     order = idx[np.argsort(s_all[idx], kind="stable")]
     s = s_all[order]
     # strictly increasing parameter
     keep = np.concatenate([[True], np.diff(s) > 1e-6])
     order, s = order[keep], s[keep]
     P = R[order]
-    pre = _robust_reject(s, P, cfg)
-    outl = list(order[~pre])
-    order, s, P = order[pre], s[pre], P[pre]
     hints = np.asarray(coarse.arc_length_mm)[np.asarray(coarse.corner_indices, dtype=np.int64)] \
         if len(coarse.corner_indices) else np.zeros(0)
     corners = _detect_corners(s, P, cfg, hints)
+    # gross outliers against local straight fits, inside each corner-free piece
+    cut_s = np.array([c[0] for c in corners])
+    piece_id = np.searchsorted(cut_s, s)
+    pre = np.ones(len(s), bool)
+    for pid in np.unique(piece_id):
+        sel = np.flatnonzero(piece_id == pid)
+        pre[sel] = _robust_reject(s[sel], P[sel], cfg)
+    outl = list(order[~pre])
+    order, s, P = order[pre], s[pre], P[pre]
     h = float(np.mean(np.diff(s))) if len(s) > 1 else 1.0
     lam = cfg.smoothing if cfg.smoothing is not None else paper_smoothing(h)
     # pieces between corners; the corner point joins both
@@ -455,10 +475,21 @@ def fuse_seam_points(
     D = np.vstack(dense_p)
     keep = np.concatenate([[True], np.diff(S) > 1e-9])
     S, D = S[keep], D[keep]
-    # extend along the end tangents to cover the coarse path's ends
-    c_arc = np.asarray(coarse.arc_length_mm, dtype=np.float64)
-    ext0 = float(np.clip(S[0] - c_arc[0], 0.0, cfg.max_extrapolation_mm))
-    ext1 = float(np.clip(c_arc[-1] - S[-1], 0.0, cfg.max_extrapolation_mm))
+    # the seam's ends: measured (s_range) or the coarse path's; trim or extend
+    # along the end tangents (at most max_extrapolation_mm)
+    sa = c_arc[0] if s_range is None or s_range[0] is None else float(s_range[0])
+    sb = c_arc[-1] if s_range is None or s_range[1] is None else float(s_range[1])
+    inside = (S >= sa) & (S <= sb)
+    if inside.sum() >= 2:
+        Da = _eval_pieces(pieces, sa) if sa > S[0] else None
+        Db = _eval_pieces(pieces, sb) if sb < S[-1] else None
+        S, D = S[inside], D[inside]
+        if Da is not None:
+            S, D = np.concatenate([[sa], S]), np.vstack([Da, D])
+        if Db is not None:
+            S, D = np.concatenate([S, [sb]]), np.vstack([D, Db])
+    ext0 = float(np.clip(S[0] - sa, 0.0, cfg.max_extrapolation_mm))
+    ext1 = float(np.clip(sb - S[-1], 0.0, cfg.max_extrapolation_mm))
     t0 = D[min(5, len(D) - 1)] - D[0]
     t0 /= max(np.linalg.norm(t0), 1e-12)
     t1 = D[-1] - D[max(0, len(D) - 6)]
@@ -494,7 +525,8 @@ def fuse_seam_points(
         tan[k] = a / np.linalg.norm(a) + b / np.linalg.norm(b)
     tan /= np.maximum(np.linalg.norm(tan, axis=1, keepdims=True), 1e-12)
     # parameter of each grid point on the coarse path (for normals, grooves, confidence)
-    sg, _ = project_to_polyline(pts, cpts)
+    sg, _ = project_to_polyline(pts, cext)
+    sg += c_arc[0] - EXT
     acc_idx = np.array(sorted(set(order.tolist()) - set(outl)), dtype=np.int64)
     s_acc = s_all[acc_idx]
     o2 = np.argsort(s_acc)
@@ -546,6 +578,15 @@ def fuse_seam_points(
         "lam": lam,
     }
     return fine, info
+
+
+def _eval_pieces(pieces: list, x: float) -> np.ndarray:
+    """Evaluate the piecewise fit at one parameter (the piece containing it, else the nearest)."""
+    for a, b, f in pieces:
+        if a <= x <= b:
+            return f(np.array([x]))[0]
+    a, b, f = min(pieces, key=lambda p: min(abs(p[0] - x), abs(p[1] - x)))
+    return f(np.array([min(max(x, a), b)]))[0]
 
 
 def _running_median(X: np.ndarray, k: int) -> np.ndarray:

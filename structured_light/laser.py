@@ -59,7 +59,6 @@ from pathlib import Path
 
 import cv2
 import numpy as np
-from scipy import ndimage
 from scipy.spatial.transform import Rotation
 
 from structured_light.camera import PinholeModel
@@ -452,6 +451,8 @@ class RescanPlan:
         normals_base: (N, 3) unit joint normals (reverse of the laser's central ray).
         standoff_mm: Camera centre to the aimed point, mm.
         step_mm: Requested station spacing, mm.
+        kind: (N,) int8 station kind: 0 regular, 1 start search, 2 end search
+            (stations around the path's ends that locate the seam's ends).
     """
 
     T_base_flange: np.ndarray
@@ -462,63 +463,55 @@ class RescanPlan:
     normals_base: np.ndarray
     standoff_mm: float
     step_mm: float
+    kind: np.ndarray = field(default_factory=lambda: np.zeros(0, np.int8))
 
     def __len__(self) -> int:
         return int(self.station_mm.shape[0])
 
 
 def _interp_path(s_grid: np.ndarray, arc: np.ndarray, values: np.ndarray) -> np.ndarray:
-    return np.stack([np.interp(s_grid, arc, values[:, k]) for k in range(values.shape[1])], axis=1)
+    """Linear interpolation along the arc length, linear extrapolation past the ends."""
+    out = np.stack([np.interp(s_grid, arc, values[:, k]) for k in range(values.shape[1])], axis=1)
+    lo, hi = s_grid < arc[0], s_grid > arc[-1]
+    if lo.any():
+        d0 = (values[1] - values[0]) / max(arc[1] - arc[0], 1e-12)
+        out[lo] = values[0] + (s_grid[lo] - arc[0])[:, None] * d0
+    if hi.any():
+        d1 = (values[-1] - values[-2]) / max(arc[-1] - arc[-2], 1e-12)
+        out[hi] = values[-1] + (s_grid[hi] - arc[-1])[:, None] * d1
+    return out
 
 
-def plan_rescan(
-    coarse,  # noqa: ANN001 - pointcloud.types.SeamPath (duck-typed)
+def plan_stations(
+    coarse,  # noqa: ANN001 - pointcloud.types.SeamPath
+    station_mm: np.ndarray,
     *,
     sensor: LaserSensor | None = None,
-    step_mm: float = 2.0,
     standoff_mm: float = 150.0,
-    end_margin_mm: float = 1.0,
+    kind: np.ndarray | None = None,
+    step_mm: float = float("nan"),
 ) -> RescanPlan:
-    """Sensor poses every ``step_mm`` along a coarse seam path.
-
-    Each station aims the laser plane across the seam (plane normal = the coarse
-    tangent, emitter on the joint normal) through the coarse point, with the
-    camera centre ``standoff_mm`` from that point (the sensor's nominal point
-    when ``standoff_mm`` equals its design stand-off) and trailing behind it.
+    """Sensor poses at given arc lengths of a coarse path (extrapolated past its ends).
 
     Args:
-        coarse: The coarse :class:`~pointcloud.types.SeamPath` (points, unit
-            tangents, joint normals, arc length).
-        sensor: The sensor (default: the ``reference`` profile).
-        step_mm: Station spacing along the path, mm (stations are spread evenly,
-            spacing <= step).
-        standoff_mm: Camera centre to the aimed seam point, mm.
-        end_margin_mm: Stations start and end this far inside the path's ends
-            (so the sheet stays on the part).
-
-    Raises:
-        ValueError: bad step/stand-off, or a path too short for two stations.
+        coarse: The coarse path.
+        station_mm: (N,) arc lengths along the coarse path, mm (may lie outside
+            it: the path is continued along its end tangents).
+        sensor: The sensor (default: ``reference``).
+        standoff_mm: Camera centre to the aimed point, mm.
+        kind: (N,) station kinds (see :class:`RescanPlan`), default regular.
+        step_mm: Recorded in the plan.
     """
     sensor = sensor or get_laser_sensor("reference")
-    if not (step_mm > 0 and math.isfinite(step_mm)):
-        raise ValueError(f"rescan step_mm must be positive, got {step_mm}")
-    if not (end_margin_mm >= 0):
-        raise ValueError(f"end_margin_mm must be >= 0, got {end_margin_mm}")
     P = check_points(coarse.points_base, name="coarse path points", min_count=2)
     arc = np.asarray(coarse.arc_length_mm, dtype=np.float64)
-    L = float(arc[-1] - arc[0]) if len(arc) else 0.0
-    usable = L - 2.0 * end_margin_mm
-    if usable < step_mm:
-        raise ValueError(
-            f"coarse path is {L:.1f} mm long; a rescan at {step_mm:g} mm steps with {end_margin_mm:g} mm end margins "
-            f"needs at least {step_mm + 2 * end_margin_mm:.1f} mm"
-        )
-    n = int(math.ceil(usable / step_mm - 1e-9)) + 1
-    s = np.linspace(arc[0] + end_margin_mm, arc[-1] - end_margin_mm, n)
+    s = np.asarray(station_mm, dtype=np.float64).ravel()
     pts = _interp_path(s, arc, P)
-    tan = _interp_path(s, arc, np.asarray(coarse.tangents_base, dtype=np.float64))
+    tan = np.stack([np.interp(s, arc, np.asarray(coarse.tangents_base, dtype=np.float64)[:, k]) for k in range(3)],
+                   axis=1)
     tan /= np.linalg.norm(tan, axis=1, keepdims=True)
-    nrm = _interp_path(s, arc, np.asarray(coarse.normals_base, dtype=np.float64))
+    nrm = np.stack([np.interp(s, arc, np.asarray(coarse.normals_base, dtype=np.float64)[:, k]) for k in range(3)],
+                   axis=1)
     nrm -= tan * np.einsum("ij,ij->i", nrm, tan)[:, None]
     nn = np.linalg.norm(nrm, axis=1)
     if np.any(nn < 1e-6):
@@ -535,7 +528,73 @@ def plan_rescan(
         normals_base=nrm,
         standoff_mm=float(standoff_mm),
         step_mm=float(step_mm),
+        kind=np.zeros(len(s), np.int8) if kind is None else np.asarray(kind, dtype=np.int8),
     )
+
+
+def plan_rescan(
+    coarse,  # noqa: ANN001 - pointcloud.types.SeamPath (duck-typed)
+    *,
+    sensor: LaserSensor | None = None,
+    step_mm: float = 2.0,
+    standoff_mm: float = 150.0,
+    end_margin_mm: float = 1.0,
+    end_search_mm: float = 2.0,
+    end_search_step_mm: float = 0.5,
+) -> RescanPlan:
+    """Sensor poses every ``step_mm`` along a coarse seam path.
+
+    Each station aims the laser plane across the seam (plane normal = the coarse
+    tangent, emitter on the joint normal) through the coarse point, with the
+    camera centre ``standoff_mm`` from that point (the sensor's nominal point
+    when ``standoff_mm`` equals its design stand-off) and trailing behind it.
+
+    Args:
+        coarse: The coarse :class:`~pointcloud.types.SeamPath` (points, unit
+            tangents, joint normals, arc length).
+        sensor: The sensor (default: the ``reference`` profile).
+        step_mm: Station spacing along the path, mm (stations are spread evenly,
+            spacing <= step).
+        standoff_mm: Camera centre to the aimed seam point, mm.
+        end_margin_mm: Regular stations start and end this far inside the
+            path's ends (so the sheet stays on the part).
+        end_search_mm: End-search stations reach this far beyond each end of the
+            coarse path (0 = no end search), spaced ``end_search_step_mm``,
+            from the first/last regular station outward.
+        end_search_step_mm: Spacing of the end-search stations, mm.
+
+    Raises:
+        ValueError: bad step/stand-off, or a path too short for two stations.
+    """
+    if not (step_mm > 0 and math.isfinite(step_mm)):
+        raise ValueError(f"rescan step_mm must be positive, got {step_mm}")
+    if not (end_margin_mm >= 0):
+        raise ValueError(f"end_margin_mm must be >= 0, got {end_margin_mm}")
+    if not (end_search_mm >= 0) or (end_search_mm > 0 and not end_search_step_mm > 0):
+        raise ValueError(f"end_search_mm must be >= 0 and end_search_step_mm > 0, got {end_search_mm}, "
+                         f"{end_search_step_mm}")
+    P = check_points(coarse.points_base, name="coarse path points", min_count=2)
+    arc = np.asarray(coarse.arc_length_mm, dtype=np.float64)
+    if len(arc) != len(P) or np.any(np.diff(arc) <= 0):
+        raise ValueError(f"coarse path arc_length_mm must be strictly increasing with one value per point, "
+                         f"got {len(arc)} values for {len(P)} points")
+    L = float(arc[-1] - arc[0])
+    usable = L - 2.0 * end_margin_mm
+    if usable < step_mm:
+        raise ValueError(
+            f"coarse path is {L:.1f} mm long; a rescan at {step_mm:g} mm steps with {end_margin_mm:g} mm end margins "
+            f"needs at least {step_mm + 2 * end_margin_mm:.1f} mm"
+        )
+    n = int(math.ceil(usable / step_mm - 1e-9)) + 1
+    s = np.linspace(arc[0] + end_margin_mm, arc[-1] - end_margin_mm, n)
+    kind = np.zeros(n, np.int8)
+    if end_search_mm > 0:
+        k0 = int(math.floor((end_margin_mm + end_search_mm) / end_search_step_mm + 1e-9))
+        s0 = s[0] - end_search_step_mm * np.arange(k0, 0, -1)
+        s1 = s[-1] + end_search_step_mm * np.arange(1, k0 + 1)
+        s = np.concatenate([s0, s, s1])
+        kind = np.concatenate([np.ones(k0, np.int8), kind, np.full(k0, 2, np.int8)])
+    return plan_stations(coarse, s, sensor=sensor, standoff_mm=standoff_mm, kind=kind, step_mm=step_mm)
 
 
 def _station_cam_poses(sensor: LaserSensor, pts: np.ndarray, tan: np.ndarray, nrm: np.ndarray,
@@ -590,8 +649,8 @@ class LaserScanner(ABC):
         """The sensor calibration used to turn stripe pixels into 3D points."""
 
     @abstractmethod
-    def scan(self, plan: RescanPlan | None = None) -> Iterator[LaserFrame]:
-        """Frames of a rescan, in order.
+    def scan(self, plan: RescanPlan | None = None, *, first_index: int = 0) -> Iterator[LaserFrame]:
+        """Frames of a rescan, in order, numbered from ``first_index``.
 
         A simulated scanner renders one frame per planned station; a recorded
         one yields its recorded frames (their own poses) and ignores the plan.
@@ -600,6 +659,11 @@ class LaserScanner(ABC):
     def frame_count(self, plan: RescanPlan | None = None) -> int:
         """Number of frames :meth:`scan` will yield."""
         return len(plan) if plan is not None else 0
+
+    @property
+    def can_replan(self) -> bool:
+        """True if :meth:`scan` measures any plan given (a live or simulated sensor)."""
+        return False
 
 
 # ======================================================= simulated scanner
@@ -780,17 +844,23 @@ class SimulatedLaserScanner(LaserScanner):
     def sensor(self) -> LaserSensor:
         return self._calib
 
-    def scan(self, plan: RescanPlan | None = None) -> Iterator[LaserFrame]:
+    @property
+    def can_replan(self) -> bool:
+        return True
+
+    def scan(self, plan: RescanPlan | None = None, *, first_index: int = 0) -> Iterator[LaserFrame]:
         if plan is None:
             raise ValueError("a simulated scanner needs a RescanPlan (sensor poses) to render")
-        rng = np.random.default_rng([self.seed, 2])
+        self._scans = getattr(self, "_scans", 0) + 1
+        rng = np.random.default_rng([self.seed, 2, self._scans])
         for i in range(len(plan)):
             T = plan.T_base_flange[i]
             img = self.render(T, rng)
             truth = {}
             if self.truth_seam is not None:
                 truth["root_base"] = self.true_root(T, hint=plan.points_base[i])
-            yield LaserFrame(index=i, image=img, T_base_flange=T, station_mm=float(plan.station_mm[i]), truth=truth)
+            yield LaserFrame(index=first_index + i, image=img, T_base_flange=T, station_mm=float(plan.station_mm[i]),
+                             truth=truth)
 
     # ------------------------------------------------------------- truth
     def laser_plane_base(self, T_base_flange: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -836,8 +906,7 @@ class SimulatedLaserScanner(LaserScanner):
         haze_att = None
         wn = self.welding
         if wn is not None:
-            haze_field = _smooth_field(rng, (H, W), 6)
-            haze_att = 1.0 - wn.haze_attenuation * haze_field
+            haze_att = (1.0 - wn.haze_attenuation * _smooth_field(rng, (H, W), 6)).astype(np.float32)
         P, m, ok, lab = self._hits(o, dirs)
         splats_u, splats_v, splats_w = [], [], []
         if ok.any():
@@ -858,25 +927,49 @@ class SimulatedLaserScanner(LaserScanner):
                     splats_u.append(pu)
                     splats_v.append(pv)
                     splats_w.append(wts)
+        box = (0, 0, 0, 0)
         if splats_u:
             uu, vv, ww = np.concatenate(splats_u), np.concatenate(splats_v), np.concatenate(splats_w)
-            _splat_bilinear(canvas, uu, vv, ww)
-        if haze_att is not None:
-            canvas *= haze_att.astype(np.float32)
-        if nz.camera_blur_px > 0:
-            canvas = cv2.GaussianBlur(canvas, (0, 0), nz.camera_blur_px)
+            box = _splat_bilinear(canvas, uu, vv, ww)
+        if box[1] > box[0] and box[3] > box[2]:
+            m = int(math.ceil(4 * max(nz.camera_blur_px, 0.5))) + 2
+            v0, v1 = max(0, box[0] - m), min(H, box[1] + m)
+            u0, u1 = max(0, box[2] - m), min(W, box[3] + m)
+            sub = canvas[v0:v1, u0:u1]
+            if haze_att is not None:
+                sub *= haze_att[v0:v1, u0:u1]
+            if nz.camera_blur_px > 0:
+                canvas[v0:v1, u0:u1] = cv2.GaussianBlur(sub, (0, 0), nz.camera_blur_px)
         img = canvas
         if nz.ambient_dn > 0:
-            img = img + self._ambient(cam_b, (W, H))
+            img += self._ambient(cam_b, (W, H))
         if wn is not None:
-            img = img + self._welding_light(rng, (W, H), canvas, wn)
+            img += self._welding_light(rng, (W, H), canvas, wn)
         if nz.electrons_per_dn > 0 or nz.read_noise_dn > 0:
-            var = np.float32(nz.read_noise_dn**2)
-            if nz.electrons_per_dn > 0:
-                var = var + np.maximum(img, 0) * np.float32(1.0 / nz.electrons_per_dn)
-            img = img + np.sqrt(var) * rng.standard_normal((H, W), dtype=np.float32)
+            # shot + read noise: sd = sqrt(read^2 + signal / gain), unit normals from a
+            # per-scanner bank at a random offset (drawing 5 M normals per frame is slow)
+            var = np.maximum(img, 0.0) * np.float32(1.0 / nz.electrons_per_dn) if nz.electrons_per_dn > 0 \
+                else np.zeros_like(img)
+            var += np.float32(nz.read_noise_dn**2)
+            np.sqrt(var, out=var)
+            var *= self._noise_window(rng, H, W)
+            img += var
         scale, vmax, dt = (257.0, 65535, np.uint16) if self.bit_depth == 16 else (1.0, 255, np.uint8)
-        return np.clip(img * np.float32(scale) + 0.5, 0, vmax).astype(dt)
+        if scale != 1.0:
+            img *= np.float32(scale)
+        img += np.float32(0.5)
+        np.clip(img, 0, vmax, out=img)
+        return img.astype(dt)
+
+    def _noise_window(self, rng: np.random.Generator, H: int, W: int) -> np.ndarray:
+        bank = getattr(self, "_bank", None)
+        if bank is None or bank.shape[0] < H + 64 or bank.shape[1] < W + 64:
+            bank = np.random.default_rng([self.seed, 3]).standard_normal((H + 97, W + 131), dtype=np.float32)
+            self._bank = bank
+        dv = int(rng.integers(0, bank.shape[0] - H + 1))
+        du = int(rng.integers(0, bank.shape[1] - W + 1))
+        out = bank[dv:dv + H, du:du + W]
+        return out if rng.random() < 0.5 else -out
 
     def _hits(self, o: np.ndarray, dirs: np.ndarray):
         t, face, hit = self.caster.cast(o, dirs)
@@ -953,7 +1046,7 @@ class SimulatedLaserScanner(LaserScanner):
         a_img = (px2 - px) / eps  # px per mm of sheet offset
         alen = np.linalg.norm(a_img, axis=1)
         sig = sensor.sheet_sigma_mm
-        K = int(np.clip(math.ceil(6.0 * sig * float(np.percentile(alen, 95)) / 0.45) + 1, 7, 61)) | 1
+        K = int(np.clip(math.ceil(6.0 * sig * float(np.percentile(alen, 95)) / 0.6) + 1, 7, 61)) | 1
         z = np.linspace(-3.0, 3.0, K)
         gk = np.exp(-0.5 * z * z)
         gk /= gk.sum()
@@ -989,7 +1082,7 @@ class SimulatedLaserScanner(LaserScanner):
     def _ambient(self, cam_b: PinholeModel, size: tuple[int, int]) -> np.ndarray:
         """Ambient-lit scene through the narrow-band filter, cast on a coarse grid."""
         W, H = size
-        stride = max(2, W // 160)
+        stride = max(2, W // 100)
         grid = cam_b.pixel_grid(stride)
         origin, d = cam_b.rays_from_pixels(grid, iterations=5)
         t, face, hit = self.caster.cast(origin, d)
@@ -1083,32 +1176,37 @@ def _speckle(rng: np.random.Generator, shape: tuple[int, int], contrast: float, 
     im = rng.standard_normal(shape).astype(np.float32)
     s0 = max(0.3, grain_px / max(along_px, 1e-3) / 2.0)
     s1 = max(0.3, grain_px / max(across_px, 1e-3) / 2.0)
-    re = ndimage.gaussian_filter(re, (s0, s1), mode="wrap")
-    im = ndimage.gaussian_filter(im, (s0, s1), mode="wrap")
+    re = cv2.GaussianBlur(re, (0, 0), sigmaX=s1, sigmaY=s0, borderType=cv2.BORDER_REFLECT)
+    im = cv2.GaussianBlur(im, (0, 0), sigmaX=s1, sigmaY=s0, borderType=cv2.BORDER_REFLECT)
     inten = re * re + im * im
     inten /= max(float(inten.mean()), 1e-12)
     return (1.0 - contrast) + contrast * inten
 
 
-def _splat_bilinear(canvas: np.ndarray, u: np.ndarray, v: np.ndarray, w: np.ndarray) -> None:
-    """Add weights at sub-pixel positions with bilinear splatting (vectorised)."""
+def _splat_bilinear(canvas: np.ndarray, u: np.ndarray, v: np.ndarray, w: np.ndarray) -> tuple[int, int, int, int]:
+    """Add weights at sub-pixel positions with bilinear splatting (vectorised).
+
+    Returns the touched box ``(v0, v1, u0, u1)`` (end exclusive).
+    """
     H, W = canvas.shape
     ok = (u > -1) & (u < W) & (v > -1) & (v < H) & (w > 0)
     u, v, w = u[ok], v[ok], w[ok]
     if len(u) == 0:
-        return
+        return (0, 0, 0, 0)
     u0 = np.floor(u).astype(np.int64)
     v0 = np.floor(v).astype(np.int64)
     fu, fv = u - u0, v - v0
-    lo_u, lo_v = max(0, int(u0.min())), max(0, int(v0.min()))
-    hi_u, hi_v = min(W, int(u0.max()) + 2), min(H, int(v0.max()) + 2)
-    bw, bh = hi_u - lo_u, hi_v - lo_v
-    acc = np.zeros(bw * bh)
-    for du, dv, ww in ((0, 0, (1 - fu) * (1 - fv)), (1, 0, fu * (1 - fv)), (0, 1, (1 - fu) * fv), (1, 1, fu * fv)):
-        uu, vv = u0 + du - lo_u, v0 + dv - lo_v
-        inb = (uu >= 0) & (uu < bw) & (vv >= 0) & (vv < bh)
-        acc += np.bincount((vv[inb] * bw + uu[inb]), weights=(w * ww)[inb], minlength=bw * bh)
-    canvas[lo_v:hi_v, lo_u:hi_u] += acc.reshape(bh, bw).astype(np.float32)
+    lo_u, lo_v = int(u0.min()), int(v0.min())
+    bw, bh = int(u0.max()) + 2 - lo_u, int(v0.max()) + 2 - lo_v
+    base = (v0 - lo_v) * bw + (u0 - lo_u)
+    idx = np.concatenate([base, base + 1, base + bw, base + bw + 1])
+    ww = np.concatenate([w * (1 - fu) * (1 - fv), w * fu * (1 - fv), w * (1 - fu) * fv, w * fu * fv])
+    acc = np.bincount(idx, weights=ww, minlength=bw * bh).reshape(bh, bw)
+    # clip the box to the canvas
+    cv0, cu0 = max(0, lo_v), max(0, lo_u)
+    cv1, cu1 = min(H, lo_v + bh), min(W, lo_u + bw)
+    canvas[cv0:cv1, cu0:cu1] += acc[cv0 - lo_v:cv1 - lo_v, cu0 - lo_u:cu1 - lo_u].astype(np.float32)
+    return (cv0, cv1, cu0, cu1)
 
 
 # ======================================================== recorded scanner
@@ -1185,7 +1283,7 @@ class RecordedLaserScanner(LaserScanner):
     def frame_count(self, plan: RescanPlan | None = None) -> int:
         return len(self._rows)
 
-    def scan(self, plan: RescanPlan | None = None) -> Iterator[LaserFrame]:
+    def scan(self, plan: RescanPlan | None = None, *, first_index: int = 0) -> Iterator[LaserFrame]:
         if plan is not None and len(plan) != len(self._rows):
             log.info("recorded scan has %d frames; the plan's %d stations are not used", len(self._rows), len(plan))
         for i, r in enumerate(self._rows):
@@ -1198,7 +1296,7 @@ class RecordedLaserScanner(LaserScanner):
             if img.shape != (self._sensor.camera.height, self._sensor.camera.width):
                 raise ValueError(f"{p}: image is {img.shape[1]}x{img.shape[0]}, expected "
                                  f"{self._sensor.camera.width}x{self._sensor.camera.height}")
-            yield LaserFrame(index=i, image=img, T_base_flange=r["T"], station_mm=r["station_mm"])
+            yield LaserFrame(index=first_index + i, image=img, T_base_flange=r["T"], station_mm=r["station_mm"])
 
 
 POSE_COLUMNS = ("image", "x_mm", "y_mm", "z_mm", "qw", "qx", "qy", "qz", "station_mm")

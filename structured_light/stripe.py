@@ -90,6 +90,9 @@ class StripeConfig:
         max_junction_gap_px: Adjacent segments whose facing ends are further
             apart (columns) than this are not joined by a vertex; 0 = automatic.
         min_turn_deg: Smallest direction change that makes a vertex.
+        min_arm_deg: Smallest image slope (degrees) of a groove wall / fillet
+            arm: a root lies between a descending and an ascending arm (a wall
+            meeting a flat floor is not a root).
         joint: ``auto``, ``butt`` (V-groove: left edge, root, right edge) or
             ``fillet`` (corner).
         symmetry_t: Seed 004 eq. 3 ``t``: largest height difference of the two
@@ -116,6 +119,7 @@ class StripeConfig:
     max_lines: int = 8
     max_junction_gap_px: float = 0.0
     min_turn_deg: float = 3.0
+    min_arm_deg: float = 8.0
     joint: str = "auto"
     symmetry_t: float = 3.0
     symmetry_k: float = 0.6
@@ -208,7 +212,10 @@ class StripeResult:
             ``asymmetric``, ``no_edges``, ``short_walls``, ``sparse``, ``rough``).
         roi: ``(v0, v1, u0, u1)`` ROI rows and columns (end exclusive), full frame.
         timing_ms: Processing time of this frame, ms.
-        info: Diagnostics (decimation, v_c, Otsu threshold, symmetry values).
+        info: Diagnostics (decimation, v_c, Otsu threshold, symmetry values,
+            ``stripe_mass``: median summed grey value per column of the two
+            segments next to the root; ``root_mass``: the same within a few
+            stripe widths of the root, used to locate the seam's ends).
     """
 
     ok: bool
@@ -686,11 +693,12 @@ def _root_candidates(segs: list[StripeSegment], verts: list, cfg: StripeConfig, 
     """``(depth_v, i_left_wall, i_right_wall, is_gap)`` for valleys and root gaps."""
     jgap = cfg.max_junction_gap_px or max(6.0 * cfg.stripe_sigma_px, 12.0)
     min_wall = max(cfg.min_segment_px, 6.0 * cfg.stripe_sigma_px)
-    kw = math.tan(math.radians(cfg.min_turn_deg))
+    # arms of a valley: one descending (k > 0, deeper to the right), one ascending
+    ka = math.tan(math.radians(cfg.min_arm_deg))
     cand = []
     for i, p, turn, conn in verts:
         a, b = segs[i], segs[i + 1]
-        if conn and turn < 0 and a.u1 - a.u0 >= min_wall and b.u1 - b.u0 >= min_wall:
+        if conn and turn < 0 and a.u1 - a.u0 >= min_wall and b.u1 - b.u0 >= min_wall and a.k > ka and b.k < -ka:
             cand.append((float(p[1]), i, i + 1, False))
     if not allow_gap:
         return cand
@@ -698,13 +706,13 @@ def _root_candidates(segs: list[StripeSegment], verts: list, cfg: StripeConfig, 
     # the gap), then an ascending wall, none of them joined by a vertex
     for i in range(len(segs) - 1):
         a = segs[i]
-        if a.k <= kw or a.u1 - a.u0 < min_wall or verts[i][3]:
+        if a.k <= ka or a.u1 - a.u0 < min_wall or verts[i][3]:
             continue
         v_end = float(a.v_at(a.u1))
         for j in range(i + 1, min(len(segs), i + 5)):
             b = segs[j]
             long_b = b.u1 - b.u0 >= min_wall
-            if b.k < -kw and long_b and not verts[j - 1][3]:
+            if b.k < -ka and long_b and not verts[j - 1][3]:
                 p = _intersect(a, b)
                 if np.all(np.isfinite(p)) and a.u1 - jgap <= p[0] <= b.u0 + jgap:
                     cand.append((float(p[1]), i, j, True))
@@ -841,7 +849,18 @@ def process_stripe(
     ok = bool(np.all(np.isfinite(root)))
     if not ok:
         conf = 0.0
-    info.update(symmetry=sym, coverage=coverage, wall_rms_px=rms)
+    # column mass of the two root-adjacent segments, and next to the root (seam-end search)
+    ms_sorted = c.mass[order]
+    tolm = 2.0 * cfg.inlier_tol_px
+    on = ((cu >= A.u0) & (cu <= A.u1) & (np.abs(_perp(cu, cv, A.k, A.b)) <= tolm)) | (
+        (cu >= B.u0) & (cu <= B.u1) & (np.abs(_perp(cu, cv, B.k, B.b)) <= tolm))
+    wr_ = max(4.0, 4.0 * cfg.stripe_sigma_px)
+    near_pts = gap_ends if np.all(np.isfinite(gap_ends)) else apex[None, :]
+    near = on & (np.min(np.abs(cu[:, None] - near_pts[None, :, 0]), axis=1) <= wr_)
+    info.update(symmetry=sym, coverage=coverage, wall_rms_px=rms,
+                stripe_mass=float(np.median(ms_sorted[on])) if on.any() else 0.0,
+                root_mass=float(np.median(ms_sorted[near])) if near.sum() >= 3 else
+                (float(np.median(ms_sorted[on])) if on.any() else 0.0))
     return StripeResult(
         ok=ok,
         confidence=float(np.clip(conf, 0.0, 1.0)),
