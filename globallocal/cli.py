@@ -281,6 +281,103 @@ def plan_passes_cmd(
     _run_guarded(_do)
 
 
+@app.command(
+    help=(
+        "Decode a capture set's Gray-code patterns and triangulate a point cloud (base frame, mm).\n\n"
+        "Writes OUT (binary PLY: x y z, grey colour, cam_id, pixel_index, quality) and, next to it, "
+        "OUT_meta.npz (cam_id, pixel_index, quality), both atomically.\n\n"
+        "Example: globallocal decode /tmp/z --out /tmp/z_cloud.ply --method both --robust"
+    )
+)
+def decode(
+    capture_dir: Annotated[Path, typer.Argument(help="Capture set folder (docs/capture-format.md).")],
+    out: Annotated[Path, typer.Option("--out", "-o", help="PLY file to write.")],
+    method: Annotated[
+        str | None, typer.Option(help="projector | stereo | both (default: decode.method of the config).")
+    ] = None,
+    robust: Annotated[
+        bool, typer.Option("--robust", help="Direct/global robust bit decisions (shiny metal, ambient light).")
+    ] = False,
+    config: Annotated[Path | None, typer.Option("--config", help="Pipeline config JSON.")] = None,
+) -> None:
+    import time
+
+    import numpy as np
+    from rich.table import Table
+
+    from globallocal.capture_io import read_capture_set
+    from structured_light.cloud import INVALID_REASONS
+    from structured_light.decode import METHODS, decode_capture
+    from structured_light.triangulate import write_cloud_ply
+
+    def _do() -> None:
+        cfg = _load_config(config).decode
+        m = method if method is not None else cfg.method
+        if m not in METHODS:
+            raise UserError(f"unknown method {m!r}; choose one of {', '.join(METHODS)}")
+        if out.suffix.lower() != ".ply":
+            raise UserError(f"--out must be a .ply file, got {out}")
+        if out.exists() and out.is_dir():
+            raise UserError(f"--out {out} is a directory")
+        parent = out.resolve().parent
+        if not parent.is_dir():
+            raise UserError(f"output folder {parent} does not exist")
+        import json as _json
+
+        manifest_path = capture_dir / "manifest.json"
+        n_files = 0
+        if manifest_path.is_file():
+            try:
+                n_files = 2 * len(_json.loads(manifest_path.read_text()).get("patterns", []))
+            except (ValueError, AttributeError):
+                n_files = 0
+        t0 = time.perf_counter()
+        with task("load", n_files or None) as adv:
+            cap = read_capture_set(capture_dir, progress=adv, with_truth=False)
+        t_load = time.perf_counter() - t0
+        params = cfg.model_dump()
+        params.update(method=m, robust=bool(robust or cfg.robust))
+        with task("decode", 4) as adv:
+            cloud = decode_capture(cap, progress=adv, **params)
+        if len(cloud) == 0:
+            raise UserError(f"{capture_dir}: no pixel could be decoded and triangulated; nothing written")
+        write_cloud_ply(cloud, out)
+        meta = out.with_name(out.stem + "_meta.npz")
+        import os
+        import tempfile
+
+        fd, tmp = tempfile.mkstemp(prefix=f".{meta.name}.", suffix=".npz", dir=parent)
+        os.close(fd)
+        try:
+            np.savez(tmp, cam_id=cloud.cam_id, pixel_index=cloud.pixel_index, quality=cloud.quality,
+                     image_size=np.asarray(cloud.image_size))
+            os.chmod(tmp, 0o644)
+            os.replace(tmp, meta)
+        finally:
+            if os.path.exists(tmp):
+                os.unlink(tmp)
+        st = cloud.stats
+        table = Table(title=f"decode {capture_dir} ({st['method']}{', robust' if st['robust'] else ''})")
+        table.add_column("")
+        cams = list(st["cameras"])
+        for c in cams:
+            table.add_column(c, justify="right")
+        table.add_row("points", *[f"{st['cameras'][c]['points']:,}" for c in cams])
+        table.add_row("valid pixels", *[f"{100 * st['cameras'][c].get('valid_fraction', 0.0):.2f} %" for c in cams])
+        for r in INVALID_REASONS:
+            table.add_row(
+                f"  {r}", *[f"{100 * st['cameras'][c].get('reasons', {}).get(r, 0.0):.2f} %" for c in cams]
+            )
+        table.add_row("sub-pixel refined", *[f"{100 * st['cameras'][c]['refined_x_fraction']:.1f} %" for c in cams])
+        console.print(table)
+        console.print(
+            f"{len(cloud):,} points -> {out} (+ {meta.name}); load {t_load:.2f} s, "
+            f"decode {st['time_decode_s']:.2f} s, triangulate {st['time_triangulate_s']:.2f} s"
+        )
+
+    _run_guarded(_do)
+
+
 def _result_targets(capture_dirs: list[Path], out: Path) -> list[tuple[Path, Path]]:
     """(capture_dir, results_dir) pairs: ``out`` itself for one set, ``out/<folder name>`` for several."""
     if len(capture_dirs) == 1:
@@ -413,6 +510,149 @@ def bench(
         fails = sum(len(a["failures"]) for a in result["aggregate"].values())
         if fails:
             _fail(f"{fails} benchmark run(s) failed; see {out / 'bench.md'}", 1)
+
+    _run_guarded(_do)
+
+
+# ------------------------------------------------------------------ calibration
+calibrate_app = typer.Typer(
+    help=(
+        "Calibrate the rig from a calibration capture set (kind 'calibration', docs/calibration.md): "
+        "cameras and stereo, projector, hand-eye, line laser. Each step updates OUT/calibration.yaml and "
+        "writes OUT/report.md, OUT/report_<step>.json and a plot.\n\n"
+        "Example: globallocal calibrate all /tmp/calib --out /tmp/calib-result"
+    ),
+    no_args_is_help=True,
+)
+app.add_typer(calibrate_app, name="calibrate")
+
+_CalDir = Annotated[Path, typer.Argument(help="Calibration capture set folder.")]
+_CalOut = Annotated[
+    Path | None, typer.Option("--out", "-o", help="Result folder (default: <DIR>-calibration next to DIR).")
+]
+_CalDist = Annotated[str, typer.Option(help="Camera distortion model: full | k1k2p | radial | k1 | none.")]
+
+
+def _calibrate(step: str, capture_dir: Path, out: Path | None, distortion: str = "k1k2p",
+               projector_distortion: str = "radial", refine_stereo: bool = True) -> None:
+    from globallocal import calibrate as cal
+
+    def _do() -> None:
+        opts = cal.CalibrateOptions(distortion=distortion, projector_distortion=projector_distortion,
+                                    refine_stereo=refine_stereo)
+        cset = cal.open_set(capture_dir)
+        dest = out if out is not None else cal.default_out(capture_dir)
+        steps = [s for s in cal.STEPS if s != "laser" or cset.laser_views] if step == "all" else [step]
+        n = len(cset.views) * 2 + len(cset.views)
+        for s in steps:
+            with task(f"calibrate {s}", n) as adv:
+                res = cal.RUNNERS[s](cset, dest, opts, adv)
+            summary = cal.summarize(s, res)
+            console.print(f"[bold]{s}[/]: {summary.text}", highlight=False)
+            for w in summary.warnings:
+                console.print(f"[yellow]warning:[/] {w}", highlight=False)
+        console.print(f"wrote {dest / 'calibration.yaml'} and {dest / 'report.md'}")
+
+    _run_guarded(_do)
+
+
+@calibrate_app.command(
+    "cameras",
+    help=(
+        "Intrinsics and distortion of both cameras (cv2.calibrateCamera) and the stereo extrinsics "
+        "(cv2.stereoCalibrate); per-view reprojection errors, outlier views dropped with a reason.\n\n"
+        "Example: globallocal calibrate cameras /tmp/calib"
+    ),
+)
+def calibrate_cameras_cmd(
+    capture_dir: _CalDir, out: _CalOut = None, distortion: _CalDist = "k1k2p",
+    no_refine_stereo: Annotated[
+        bool, typer.Option("--no-refine-stereo", help="Keep each camera's own intrinsics in the stereo fit.")
+    ] = False,
+) -> None:
+    _calibrate("cameras", capture_dir, out, distortion, refine_stereo=not no_refine_stereo)
+
+
+@calibrate_app.command(
+    "projector",
+    help=(
+        "Projector intrinsics and cam0-projector extrinsics from the Gray codes decoded at the board corners "
+        "of the coded views (projector as an inverse camera, local homographies: Moreno and Taubin 2012). "
+        "Runs the cameras step first if needed.\n\nExample: globallocal calibrate projector /tmp/calib"
+    ),
+)
+def calibrate_projector_cmd(
+    capture_dir: _CalDir, out: _CalOut = None, distortion: _CalDist = "k1k2p",
+    projector_distortion: Annotated[str, typer.Option(help="Projector distortion model.")] = "radial",
+) -> None:
+    _calibrate("projector", capture_dir, out, distortion, projector_distortion)
+
+
+@calibrate_app.command(
+    "hand-eye",
+    help=(
+        "Camera-to-flange transform T_flange_cam0 (eye in hand) from the flange and board poses: "
+        "cv2.calibrateHandEye methods compared, then refined by reprojection; T_base_cam0 from the scan pose.\n\n"
+        "Example: globallocal calibrate hand-eye /tmp/calib"
+    ),
+)
+def calibrate_hand_eye_cmd(capture_dir: _CalDir, out: _CalOut = None, distortion: _CalDist = "k1k2p") -> None:
+    _calibrate("hand-eye", capture_dir, out, distortion)
+
+
+@calibrate_app.command(
+    "laser",
+    help=(
+        "Line-laser sensor: its camera's intrinsics, the light plane Z_C = A X_C + B Y_C + C from stripes "
+        "on the board at several poses (seed 000 eq. 3) and its hand-eye transform; writes "
+        "OUT/laser_calibration.yaml.\n\nExample: globallocal calibrate laser /tmp/calib"
+    ),
+)
+def calibrate_laser_cmd(capture_dir: _CalDir, out: _CalOut = None, distortion: _CalDist = "k1k2p") -> None:
+    _calibrate("laser", capture_dir, out, distortion)
+
+
+@calibrate_app.command(
+    "all",
+    help="Every step the set supports: cameras, projector, hand-eye (and laser).\n\n"
+    "Example: globallocal calibrate all /tmp/calib --out /tmp/calib-result",
+)
+def calibrate_all_cmd(capture_dir: _CalDir, out: _CalOut = None, distortion: _CalDist = "k1k2p") -> None:
+    _calibrate("all", capture_dir, out, distortion)
+
+
+@app.command(
+    "simulate-calibration",
+    help=(
+        "Render a calibration capture set with the virtual rig: a checkerboard on the table seen by the "
+        "robot-held sensor at seeded poses (both cameras; the Gray codes in the coded views; flange poses), "
+        "with the truth.\n\nExample: globallocal simulate-calibration --profile test --out /tmp/calib"
+    ),
+)
+def simulate_calibration_cmd(
+    out: Annotated[Path, typer.Option("--out", "-o", help="Folder to write the calibration set to.")],
+    profile: Annotated[str, typer.Option(help="Rig profile: test | reference")] = "test",
+    noise: Annotated[str, typer.Option(help="Noise profile: clean | shop | harsh")] = "shop",
+    seed: Annotated[int, typer.Option(help="Seed of the poses, texture and noise.")] = 0,
+    views: Annotated[int, typer.Option(help="Board views.")] = 36,
+    coded: Annotated[int, typer.Option(help="Views with the Gray-code sequence projected.")] = 8,
+    laser_views: Annotated[int, typer.Option(help="Line-laser views (0 = none).")] = 0,
+    bit_depth: Annotated[int, typer.Option(help="8 or 16-bit images.")] = 8,
+    robot_noise_mm: Annotated[float, typer.Option(help="Error of the reported flange positions, mm.")] = 0.0,
+    robot_noise_deg: Annotated[float, typer.Option(help="Error of the reported flange rotations, deg.")] = 0.0,
+    force: Annotated[bool, typer.Option("--force", help="Overwrite an existing set.")] = False,
+) -> None:
+    from globallocal.calibrate import simulate_calibration_set
+
+    def _do() -> None:
+        with task("render", views + laser_views) as adv:
+            path = simulate_calibration_set(
+                out, profile=profile, noise=noise, seed=seed, n_views=views, n_coded=coded,
+                n_laser_views=laser_views, bit_depth=bit_depth, robot_noise_mm=robot_noise_mm,
+                robot_noise_deg=robot_noise_deg, force=force, progress=adv,
+            )
+        console.print(f"wrote {path}: {views} views ({coded} coded), {laser_views} laser views, {profile} profile, "
+                      f"{noise} noise")
 
     _run_guarded(_do)
 

@@ -38,6 +38,13 @@ class DecodeConfig(_Section):
     min_bit_contrast_8bit: float = Field(4.0, description="|pattern - inverse| below this is an uncertain bit")
     subpixel: bool = True
     max_ray_gap_mm: float = Field(0.5, description="reject points whose rays miss by more than this")
+    max_uncertain_bits: int = Field(1, description="uncertain Gray bits tolerated per axis (1 = a stripe edge)")
+    consistency_px: float = Field(2.0, description="reject codes further than this from their 5x5 median")
+    phase_gamma: float | None = Field(1.0, description="gamma to linearise phase frames (1 = learn the error; None = estimate)")
+    phase_weight: float = Field(0.2, description="weight of the phase coordinate against the stripe-edge one")
+    robust_b: float = Field(0.5, description="b of the direct/global separation (robust mode)")
+    robust_min_direct_8bit: float = Field(5.0, description="m: direct light below this is uncertain (robust)")
+    projector_mode: str = Field("plane", description="plane (column plane) | ray (ray-ray with the row code)")
 
 
 class PreprocessConfig(_Section):
@@ -124,6 +131,8 @@ class RefineConfig(_Section):
     standoff_mm: float = 150.0
     welding_noise: bool = False
     end_margin_mm: float = Field(1.0, description="first/last station this far inside the coarse path's ends")
+    end_search_mm: float = Field(2.0, description="seam-end search stations reach this far past the coarse ends (0 = off)")
+    end_search_step_mm: float = Field(0.5, description="spacing of the seam-end search stations")
     sensor_profile: str = Field("auto", description="laser sensor: auto (= the capture's rig profile) | reference | test")
     laser_noise: str = Field("shop", description="simulated stripe radiometry: clean | shop | harsh")
     seed: int = 0

@@ -42,9 +42,11 @@ statistics; all that apply are set in ``reasons``):
 
 Sub-pixel refinement (``subpixel=True``):
 
-* phase-shift frames present for an axis: ``N``-step phase, linearised against
-  the projector gamma (estimated from the frames when not given), unwrapped with
-  the Gray code; pixels whose phase frames clip fall back to the edge method;
+* phase-shift frames present for an axis: ``N``-step phase, unwrapped with the
+  Gray code; its systematic error (projector gamma, aliased harmonics) is
+  learnt per wrapped phase against the stripe-edge coordinate and removed, then
+  it is averaged with the stripe-edge coordinate (``phase_weight``); pixels whose
+  phase frames clip keep the edge coordinate;
 * otherwise *stripe edges*: along camera rows (columns code) or camera columns
   (rows code), wherever the integer code steps by one between two neighbouring
   pixels, the one Gray bit that changes there is located at sub-pixel precision
@@ -391,6 +393,7 @@ def _phase_refine(
     vmax: int,
     gamma: float | None,
     min_contrast: float,
+    edge_ref: np.ndarray | None = None,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, float]:
     """Phase-shift coordinate on pixels ``ok``; returns (value, phase_ok, disagree, gamma)."""
     pix = np.flatnonzero(ok)
@@ -422,6 +425,18 @@ def _phase_refine(
     x = xw + np.float32(period) * np.round((cval - xw) / np.float32(period))
     amp = np.sqrt(S * S + C * C) * np.float32(2.0 / steps)
     phase_ok = (~clipped) & (amp > 0.05)
+    if edge_ref is not None:
+        # systematic phase error (projector gamma left-overs, defocus of the
+        # distorted fringe, harmonics aliased by N steps) is a function of the
+        # wrapped phase: learn it against the unbiased stripe-edge coordinate
+        nb = 128
+        b_idx = np.minimum((xw * np.float32(nb / period)).astype(np.int32), nb - 1)
+        diff = x - cval
+        learn = phase_ok & edge_ref.reshape(-1)[pix] & (np.abs(diff) < 0.5)
+        if learn.sum() > 50 * nb:
+            cnt = np.bincount(b_idx[learn], minlength=nb)
+            corr = np.bincount(b_idx[learn], weights=diff[learn], minlength=nb) / np.maximum(cnt, 1)
+            x = x - corr.astype(np.float32)[b_idx]
     out = np.full(coarse.size, np.nan, np.float32)
     out[pix] = x
     pok = np.zeros(coarse.size, bool)
@@ -447,7 +462,8 @@ def decode_camera(
     robust_levels: int = 3,
     subpixel: bool = True,
     consistency_px: float = 2.0,
-    phase_gamma: float | None = None,
+    phase_gamma: float | None = 1.0,
+    phase_weight: float = 0.2,
 ) -> CameraDecode:
     """Decode one camera's image stack to projector coordinates.
 
@@ -468,7 +484,15 @@ def decode_camera(
         subpixel: Refine integer codes (phase shift or stripe edges).
         consistency_px: Reject integer codes further than this (projector px)
             from their 5x5 median.
-        phase_gamma: Projector gamma for phase frames; None = estimate it.
+        phase_gamma: Projector gamma for linearising phase frames; 1.0 = no
+            linearisation (default: the phase error left by gamma is learnt per
+            wrapped phase against the stripe edges instead, which is less noisy
+            than ``n ** (1 / gamma)`` in the dark half of the fringe); None =
+            estimate the gamma from the frames (:func:`estimate_phase_gamma`).
+        phase_weight: Weight of the phase coordinate where the stripe-edge
+            coordinate also exists (inverse-variance weight measured on the
+            virtual rig: edges about 0.03 px, 4-step phase about 0.06 px RMS);
+            pixels without edge refinement take the phase coordinate alone.
 
     Returns:
         The :class:`CameraDecode`.
@@ -571,11 +595,12 @@ def decode_camera(
         if subpixel and axis in idx.phase:
             pidx, steps, period = idx.phase[axis]
             pval, pok, dis, gam = _phase_refine(
-                stack, pidx, steps, period, white, black, val, ok, vmax, phase_gamma, min_c
+                stack, pidx, steps, period, white, black, val, ok, vmax, phase_gamma, min_c, edge_ref=ref
             )
             gammas[axis] = gam
             use = pok & ~dis
-            val = np.where(use, pval, val)
+            fused = np.where(ref, (1.0 - phase_weight) * val + phase_weight * pval, pval)
+            val = np.where(use, fused, val)
             ref = ref | use
             reasons[dis] |= REASON_BIT["inconsistent"]
         values[axis] = val
@@ -723,7 +748,8 @@ def decode_capture(
     max_ray_gap_mm: float = 0.5,
     max_uncertain_bits: int = 1,
     consistency_px: float = 2.0,
-    phase_gamma: float | None = None,
+    phase_gamma: float | None = 1.0,
+    phase_weight: float = 0.2,
     robust_b: float = 0.5,
     robust_min_direct_8bit: float = 5.0,
     projector_mode: str = "plane",
@@ -746,7 +772,9 @@ def decode_capture(
         max_ray_gap_mm: Reject points whose rays miss by more than this, mm.
         max_uncertain_bits: Uncertain bits tolerated per axis.
         consistency_px: Median-consistency threshold, projector px.
-        phase_gamma: Projector gamma of phase frames (None = estimate).
+        phase_gamma: Projector gamma of phase frames (1.0 = learn the phase
+            error against the stripe edges, None = estimate the gamma).
+        phase_weight: Weight of the phase coordinate against the stripe-edge one.
         robust_b: ``b`` of the direct/global separation.
         robust_min_direct_8bit: ``m`` of the robust classification, 8-bit DN.
         projector_mode: ``plane`` or ``ray`` camera-projector triangulation.
@@ -792,6 +820,7 @@ def decode_capture(
         subpixel=subpixel,
         consistency_px=consistency_px,
         phase_gamma=phase_gamma,
+        phase_weight=phase_weight,
     )
 
     def _dec(i: int) -> CameraDecode:

@@ -260,8 +260,10 @@ def _bilinear_codes(
 ) -> tuple[np.ndarray, ...]:
     """Bilinear values and Jacobian of two code maps at sub-pixel (u, v); NaN if a corner is invalid."""
     H, W = X.shape
-    u0 = np.clip(np.floor(u).astype(np.int64), 0, W - 2)
-    v0 = np.clip(np.floor(v).astype(np.int64), 0, H - 2)
+    u = np.where(np.isfinite(u), u, -1e6)
+    v = np.where(np.isfinite(v), v, -1e6)
+    u0 = np.clip(np.floor(u), 0, W - 2).astype(np.int64)
+    v0 = np.clip(np.floor(v), 0, H - 2).astype(np.int64)
     fu = (u - u0).astype(np.float32)
     fv = (v - v0).astype(np.float32)
     f00 = v0 * W + u0
@@ -382,6 +384,7 @@ def write_cloud_ply(cloud: DecodedCloud, path: str | os.PathLike) -> Path:
         with os.fdopen(fd, "wb") as f:
             f.write(header)
             f.write(rec.tobytes())
+        os.chmod(tmp, 0o644)
         os.replace(tmp, path)
     except BaseException:
         if os.path.exists(tmp):
