@@ -166,7 +166,10 @@ def order_points(
         nrm = nrm / np.linalg.norm(nrm)
         Q = P - np.outer(P @ nrm, nrm)
     cell = np.floor(Q / cell_mm).astype(np.int64)
-    _, inv, cnt = np.unique(cell, axis=0, return_inverse=True, return_counts=True)
+    cell -= cell.min(axis=0)
+    dims = cell.max(axis=0) + 1
+    key = (cell[:, 0] * dims[1] + cell[:, 1]) * dims[2] + cell[:, 2]
+    _, inv, cnt = np.unique(key, return_inverse=True, return_counts=True)
     inv = inv.ravel()
     cen = np.stack([np.bincount(inv, Q[:, k]) for k in range(3)], axis=1) / cnt[:, None]
     cen = cen[cnt >= min_cell_points] if np.any(cnt >= min_cell_points) else cen

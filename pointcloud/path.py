@@ -20,6 +20,10 @@ to it (``corner_exclude_mm`` to ``corner_fit_mm`` away), the points within
 ``corner_exclude_mm`` are dropped, and the pieces between corners are fitted
 separately with the corner as a heavily weighted end point, so they meet there.
 
+**Robustness.** After a first fit of each piece, seam points whose residual
+exceeds ``outlier_sigma`` robust sigmas (and ``outlier_min_mm``) are dropped and
+the piece is fitted again.
+
 **Resampling.** Every piece is resampled at ``step_mm`` of arc length; the
 corners and the end point are kept exactly (so the last step of a piece may be
 shorter). Tangents are the spline derivatives (at a corner the mean of the two
@@ -45,7 +49,7 @@ log = logging.getLogger(__name__)
 #: Parameters of :func:`fit_path` that a config object may supply.
 PATH_PARAMS = (
     "step_mm", "smoothing", "corner_angle_deg", "corner_scale_mm", "corner_fit_mm", "corner_exclude_mm",
-    "min_length_mm", "direction",
+    "min_length_mm", "direction", "outlier_sigma", "outlier_min_mm", "end_mm", "end_weight",
 )
 
 
@@ -204,6 +208,10 @@ def fit_path(
     corner_exclude_mm: float | None = None,
     min_length_mm: float | None = None,
     direction: object | None = None,
+    outlier_sigma: float | None = None,
+    outlier_min_mm: float | None = None,
+    end_mm: float | None = None,
+    end_weight: float | None = None,
     source: str = "coarse",
     config: object | None = None,
 ) -> SeamPath:
@@ -225,6 +233,13 @@ def fit_path(
         min_length_mm: Shorter paths raise :class:`SeamTooShortError` (20).
         direction: (3,) the path runs so that its end minus start has a
             non-negative component along this (None = as given).
+        outlier_sigma: After a first fit per piece, seam points farther than
+            this many robust sigmas (1.4826 MAD of the residuals) are dropped
+            and the piece is fitted again (3.5; 0 = no refit).
+        outlier_min_mm: ... but never nearer than this, mm (0.15).
+        end_mm: Seam points this close to either end get ``end_weight`` (1.0 mm).
+        end_weight: Spline weight of the end points (0.05; 1 = like the others):
+            the end sections are partial, their centroids lean sideways.
         source: ``SeamPath.source``.
         config: Optional object whose attributes of the same names give the
             defaults (e.g. the application's ``PathConfig``).
@@ -235,7 +250,8 @@ def fit_path(
     """
     t_start = time.perf_counter()
     defaults = dict(step_mm=1.0, smoothing=None, corner_angle_deg=20.0, corner_scale_mm=5.0, corner_fit_mm=10.0,
-                    corner_exclude_mm=1.5, min_length_mm=20.0, direction=None)
+                    corner_exclude_mm=1.5, min_length_mm=20.0, direction=None, outlier_sigma=3.5, outlier_min_mm=0.15,
+                    end_mm=1.0, end_weight=0.05)
     kw = dict(defaults)
     if config is not None:
         for k in defaults:
@@ -243,7 +259,8 @@ def fit_path(
                 kw[k] = getattr(config, k)
     given = dict(step_mm=step_mm, smoothing=smoothing, corner_angle_deg=corner_angle_deg,
                  corner_scale_mm=corner_scale_mm, corner_fit_mm=corner_fit_mm, corner_exclude_mm=corner_exclude_mm,
-                 min_length_mm=min_length_mm, direction=direction)
+                 min_length_mm=min_length_mm, direction=direction, outlier_sigma=outlier_sigma,
+                 outlier_min_mm=outlier_min_mm, end_mm=end_mm, end_weight=end_weight)
     kw.update({k: v for k, v in given.items() if v is not None})
     P = check_points(points, name="seam points", min_count=2)
     if not kw["step_mm"] > 0:
@@ -271,15 +288,21 @@ def fit_path(
                                 fit_mm=kw["corner_fit_mm"], exclude_mm=kw["corner_exclude_mm"])
     else:
         ct, cp = np.zeros(0), np.zeros((0, 3))
+    # end sections are partial (the groove runs out obliquely at the plate edge): low weight,
+    # so the path ends where they are but follows the direction of the sections before them
+    w_pts = np.ones(N)
+    if kw["end_weight"] < 1.0:
+        w_pts[(t - t[0] < kw["end_mm"]) | (t[-1] - t < kw["end_mm"])] = kw["end_weight"]
     # pieces between corners, each anchored at its corners
     bounds = np.concatenate([[t[0] - 1.0], ct, [t[-1] + 1.0]])
     w_anchor = 1e3 * max(1.0, float(N) / 50.0)
     out_p, out_t, out_s, corner_idx = [], [], [], []
     s_acc = 0.0
+    n_rejected = 0
     for k in range(len(bounds) - 1):
         a, b = bounds[k], bounds[k + 1]
         sel = (t > a + (kw["corner_exclude_mm"] if k > 0 else 0.0)) & (t < b - (kw["corner_exclude_mm"] if k + 1 < len(bounds) - 1 else 0.0))
-        tp, pp, wp = t[sel], P[sel], np.ones(int(sel.sum()))
+        tp, pp, wp = t[sel], P[sel], w_pts[sel]
         if k > 0:
             tp, pp, wp = np.concatenate([[ct[k - 1]], tp]), np.concatenate([cp[k - 1:k], pp]), np.concatenate([[w_anchor], wp])
         if k + 1 < len(bounds) - 1:
@@ -287,6 +310,16 @@ def fit_path(
         if len(tp) < 2:
             continue
         spline = _fit_piece(tp, pp, wp, lam)
+        if kw["outlier_sigma"] and len(tp) >= 10:
+            # one robust refit: drop sections far from the first fit (anchors always stay)
+            r = np.linalg.norm(spline(tp) - pp, axis=1)
+            free = (wp < w_anchor) & (wp >= 1.0)
+            sig = 1.4826 * float(np.median(r[free])) if free.any() else 0.0
+            bad = free & (r > max(kw["outlier_sigma"] * sig, kw["outlier_min_mm"]))
+            if bad.any() and (~bad).sum() >= 5:
+                tp, pp, wp = tp[~bad], pp[~bad], wp[~bad]
+                n_rejected += int(bad.sum())
+                spline = _fit_piece(tp, pp, wp, lam)
         pts, tan, sl = _resample_piece(spline, tp[0], tp[-1], s_acc, kw["step_mm"])
         if out_p:
             # the corner is the last point of the previous piece: merge tangents, skip the duplicate
@@ -311,7 +344,7 @@ def fit_path(
     c_out = np.clip(np.interp(frac, t, conf), 0.0, 1.0)
     if s[-1] < kw["min_length_mm"]:
         raise SeamTooShortError(f"seam is {s[-1]:.1f} mm long, shorter than the minimum {kw['min_length_mm']} mm")
-    info = {"m": m, "lam": lam, "h_mm": h, "input_points": N, "corners": len(corner_idx),
+    info = {"m": m, "lam": lam, "h_mm": h, "input_points": N, "rejected_points": n_rejected, "corners": len(corner_idx),
             "corner_points": cp.tolist(), "time_s": time.perf_counter() - t_start}
     return SeamPath(
         points_base=pts, tangents_base=tan, arc_length_mm=s, normals_base=n_out, confidence=c_out,

@@ -234,7 +234,7 @@ def preprocess_cloud(
     *,
     crop_min_mm: object | None = (-150.0, -150.0, -20.0),
     crop_max_mm: object | None = (150.0, 150.0, 150.0),
-    grid_step_mm: float = 0.4,
+    grid_step_mm: float = 0.5,
     voxel_mm: float = 0.0,
     outlier_method: str = "grid",
     outlier_k: int = 2,

@@ -17,7 +17,9 @@ Butt joints (V-groove):
    plate or a groove whose depth changes along the seam keeps a local h_max.
 4. Seam points: groove points with ``d >= depth_ratio * h_max(t)`` (paper:
    0.92), labelled ``seam``.
-5. One seam point per section: the *balanced* centroid of the seam points
+5. One seam point per section (sections with fewer than ``min_section_points``
+   are dropped, and so are the partial sections at the two ends that hold less
+   than half the median count): the *balanced* centroid of the seam points
    (mean of the centroids of the two groove walls, split at the section's
    centre, so that a wall seen by more pixels does not pull it sideways), moved
    down along the plate normal to the root. The seam points of a V wall are
@@ -211,12 +213,16 @@ def _butt_seam(P: np.ndarray, labels: np.ndarray, normals: np.ndarray | None, pl
     gi = np.flatnonzero((labels == LABEL_GROOVE) | (labels == LABEL_SEAM))
     if len(gi) < 20:
         raise NoGrooveError(f"no groove: {len(gi)} groove points in the segmentation (need 20)")
+    d_all = -(P[gi] @ n + plane[3])
+    h_glob = float(np.percentile(d_all, kw["hmax_percentile"]))
+    # only the lower part of the groove can pass the rule (local h_max >= 0.65 of the global one)
+    low = d_all >= 0.6 * h_glob
+    gi, d = gi[low], d_all[low]
     G = P[gi]
-    d = -(G @ n + plane[3])
-    h_glob = float(np.percentile(d, kw["hmax_percentile"]))
-    deep = d >= 0.7 * h_glob
-    if deep.sum() < 10:
-        raise NoGrooveError(f"no groove: {int(deep.sum())} points in the deepest part of the groove")
+    deep = np.flatnonzero(d >= 0.7 * h_glob)
+    if len(deep) < 10:
+        raise NoGrooveError(f"no groove: {len(deep)} points in the deepest part of the groove")
+    deep = deep[:: max(1, len(deep) // 5000)]  # the skeleton needs a few thousand points at most
     order = order_points(G[deep], normal=n, cell_mm=kw["order_cell_mm"], method="auto")
     t, lat = order.project(G)
     use = np.abs(lat) <= kw["lateral_gate_mm"]
@@ -277,6 +283,13 @@ def _butt_seam(P: np.ndarray, labels: np.ndarray, normals: np.ndarray | None, pl
         raise NoGrooveError(
             f"no seam: no section of {kw['bin_mm']} mm has {kw['min_section_points']} seam points"
         )
+    # partial sections at the two ends (the groove runs out at the plate edge) are dropped
+    kept = np.flatnonzero(keep)
+    sparse = cnt[kept] < 0.5 * np.median(cnt[kept])
+    lo_end = int(np.argmax(~sparse)) if (~sparse).any() else 0
+    hi_end = len(kept) - int(np.argmax(~sparse[::-1])) if (~sparse).any() else len(kept)
+    keep[kept[:lo_end]] = False
+    keep[kept[hi_end:]] = False
     balance = np.minimum(cl, cr) / np.maximum(np.maximum(cl, cr), 1.0)
     # confidence: enough points (vs the typical section) and both walls seen
     conf = np.clip(cnt / np.median(cnt[keep]), 0.0, 1.0) * (0.5 + 0.5 * np.clip(2.0 * balance, 0.0, 1.0))
@@ -287,7 +300,8 @@ def _butt_seam(P: np.ndarray, labels: np.ndarray, normals: np.ndarray | None, pl
     mask = np.zeros(len(P), bool)
     mask[gi[band]] = True
     info = {
-        "groove_points": len(gi),
+        "groove_points": len(d_all),
+        "low_groove_points": len(gi),
         "seam_points": int(band.sum()),
         "sections": int(keep.sum()),
         "h_max_global_mm": h_glob,

@@ -317,8 +317,8 @@ def segment_cloud(
     planes: list[dict] = []
     for k in range(max_planes):
         idx = np.flatnonzero(remaining)
-        if len(idx) < max(3, min_plane_fraction * len(S)):
-            break
+        if len(idx) < max(3, 1.2 * min_plane_fraction * len(S)):
+            break  # no room for another dominant plane
         pm = fit_plane_ransac(
             S[idx], inlier_mm=plane_inlier_mm, seed=seed + 7919 * k, probability=ransac_probability,
             max_iterations=ransac_max_iterations, sample_size=ransac_score_points, up=up_v,
