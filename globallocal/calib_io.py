@@ -108,6 +108,7 @@ class CalibrationSet:
         views: Rig views.
         laser_views: Line-laser views (may be empty).
         laser_image_size: (width, height) of the laser camera, or None.
+        laser_board: The board of the line-laser views, or None.
         T_base_flange_scan: (4, 4) flange pose of the global scan, or None.
         nominal: The set's nominal ``calibration.yaml``, or None.
         truth: Synthetic truth, or None: ``calibration`` (RigCalibration),
@@ -125,6 +126,7 @@ class CalibrationSet:
     views: tuple[ViewEntry, ...]
     laser_views: tuple[LaserViewEntry, ...] = ()
     laser_image_size: tuple[int, int] | None = None
+    laser_board: Checkerboard | None = None
     T_base_flange_scan: np.ndarray | None = None
     nominal: RigCalibration | None = None
     truth: dict | None = field(default=None, repr=False)
@@ -229,8 +231,14 @@ def read_calibration_set(folder: str | os.PathLike, *, with_truth: bool = True) 
         laser_views.append(e)
     lsize = manifest.get("laser_image_size")
     laser_image_size = _size(lsize, f"{where}: laser_image_size") if lsize is not None else None
-    if laser_views and laser_image_size is None:
-        raise ValueError(f"{where}: laser_views need 'laser_image_size'")
+    laser_board = None
+    if laser_views:
+        if laser_image_size is None:
+            raise ValueError(f"{where}: laser_views need 'laser_image_size'")
+        try:
+            laser_board = Checkerboard.from_dict(manifest.get("laser_board") or manifest.get("board") or {})
+        except (TypeError, ValueError) as exc:
+            raise ValueError(f"{where}: laser_board: {exc}") from None
     nominal = None
     if manifest.get("calibration"):
         nominal = read_calibration(folder / manifest["calibration"])
@@ -238,7 +246,7 @@ def read_calibration_set(folder: str | os.PathLike, *, with_truth: bool = True) 
     return CalibrationSet(
         folder=folder, manifest=manifest, board=board, image_size=image_size, projector_size=projector_size,
         bit_depth=bit_depth, patterns=tuple(patterns), views=tuple(views), laser_views=tuple(laser_views),
-        laser_image_size=laser_image_size,
+        laser_image_size=laser_image_size, laser_board=laser_board,
         T_base_flange_scan=_mat44(manifest.get("T_base_flange_scan"), f"{where}: T_base_flange_scan"),
         nominal=nominal, truth=truth,
     )
@@ -316,7 +324,9 @@ def write_calibration_set(
     truth: CalibrationTruth | None = None,
     laser_views: Iterable[dict] | None = None,
     laser_image_size: tuple[int, int] | None = None,
+    laser_board: Checkerboard | None = None,
     laser_truth_writer: Callable[[Path], None] | None = None,
+    truth_extra: dict | None = None,
     extra: dict | None = None,
     force: bool = False,
     progress: Callable[[int], None] | None = None,
@@ -335,8 +345,10 @@ def write_calibration_set(
         laser_views: Line-laser views, each ``{"name", "T_base_flange", "board",
             "stripe", "truth": {...}}`` with (H, W) images.
         laser_image_size: (width, height) of the laser camera.
+        laser_board: The board of the line-laser views.
         laser_truth_writer: Called with ``truth/laser_calibration.yaml`` to write
             the true laser sensor.
+        truth_extra: More entries of ``truth/truth.json``.
         extra: More manifest keys (``rig_profile``, ``noise``, ``seed``...).
         force: Replace an existing folder.
         progress: Called with 1 per view written.
@@ -383,7 +395,7 @@ def write_calibration_set(
             list(ex.map(_write, [(d / "board.png", lv["board"]), (d / "stripe.png", lv["stripe"])]))
             laser_meta.append({"name": lv["name"], "folder": lv["name"], "board_file": "board.png",
                                "stripe_file": "stripe.png", "T_base_flange": lv["T_base_flange"]})
-            laser_truth[lv["name"]] = lv.get("truth", {})
+            laser_truth[lv["name"]] = {k: v for k, v in lv.get("truth", {}).items() if k.startswith("T_")}
             if progress is not None:
                 progress(1)
         manifest = dict(extra or {})
@@ -397,6 +409,8 @@ def write_calibration_set(
         if laser_meta:
             manifest["laser_views"] = laser_meta
             manifest["laser_image_size"] = list(laser_image_size) if laser_image_size else None
+            if laser_board is not None:
+                manifest["laser_board"] = laser_board.to_dict()
         if truth is not None:
             manifest.setdefault("T_base_flange_scan", truth.T_base_flange_scan)
             (tmp / "truth").mkdir()
@@ -404,6 +418,7 @@ def write_calibration_set(
             tj = _truth_json(truth, done)
             if laser_truth:
                 tj["laser_views"] = laser_truth
+            tj.update(truth_extra or {})
             write_json_atomic(tmp / "truth" / "truth.json", tj)
             if laser_truth_writer is not None:
                 laser_truth_writer(tmp / "truth" / "laser_calibration.yaml")

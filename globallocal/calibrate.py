@@ -566,7 +566,7 @@ def _plot_bars(path: Path, groups: dict, title: str, ylabel: str, *, threshold: 
     import matplotlib.pyplot as plt
 
     views = sorted({v for g in groups.values() for v in g} | set((dropped or {}).keys()))
-    fig, ax = plt.subplots(figsize=(max(6.0, 0.28 * len(views) * max(1, len(groups)) + 2), 3.6), dpi=110)
+    fig, ax = plt.subplots(figsize=(min(14.0, max(6.0, 0.12 * len(views) * max(1, len(groups)) + 2)), 3.6), dpi=110)
     width = 0.8 / max(1, len(groups))
     x = np.arange(len(views))
     for k, (name, g) in enumerate(groups.items()):
@@ -801,6 +801,216 @@ def run_hand_eye(
     return res
 
 
+@dataclass(frozen=True)
+class LaserResult:
+    """Result of the ``laser`` step (the line-laser sensor).
+
+    Attributes:
+        camera: Intrinsics of the laser camera.
+        plane: The fitted light plane (camera frame).
+        hand_eye: Closed-form hand-eye results, best first.
+        refined: Reprojection-refined hand-eye, or None.
+        sensor: The calibrated :class:`structured_light.laser.LaserSensor`.
+        per_view: Per view: stripe points used and their RMS distance to the plane.
+        warnings: Warnings.
+    """
+
+    camera: CameraCalibration
+    plane: object
+    hand_eye: tuple
+    refined: object
+    sensor: object
+    per_view: dict
+    warnings: tuple[str, ...] = ()
+
+
+def calibrate_laser_set(
+    cset: CalibrationSet, opts: CalibrateOptions = CalibrateOptions(),
+    progress: Callable[[int], None] | None = None,
+) -> LaserResult:
+    """Laser camera intrinsics, light plane (seed 000 eq. 3) and laser hand-eye.
+
+    Per view: the board pose from the board picture (``calibrate_camera``'s
+    extrinsics), the stripe centres of the stripe picture
+    (:func:`structured_light.stripe.process_stripe`, grey-gravity centres per
+    column) inside the printed squares, intersected with the board plane; the
+    plane is fitted to the points of all views, views far off it dropped once.
+
+    Raises:
+        ValueError: no line-laser views, too few boards found, too few stripe
+            points, or points of a single board pose (a line, not a plane).
+    """
+    from globallocal.calib_io import load_laser_images
+    from structured_light.calibrate import board_plane_points, estimate_stripe_sigma, fit_light_plane
+    from structured_light.camera import PinholeModel
+    from structured_light.laser import LaserSensor
+    from structured_light.stripe import StripeConfig, process_stripe
+
+    if not cset.laser_views:
+        raise ValueError(f"{cset.folder}: the set has no line-laser views ('laser_views' in the manifest)")
+    board = cset.laser_board
+    obj = board.object_points()
+    images = {}
+
+    def one(v):  # noqa: ANN001, ANN202
+        b, st = load_laser_images(cset, v)
+        c = detect_checkerboard(b, board)
+        if progress is not None:
+            progress(1)
+        return v.name, c, st
+
+    with ThreadPoolExecutor(max_workers=2) as ex:
+        found = list(ex.map(one, cset.laser_views))
+    missing = [n for n, c, _ in found if c is None]
+    corners = {n: c for n, c, _ in found if c is not None}
+    images = {n: st for n, _, st in found}
+    names = sorted(corners)
+    if len(names) < opts.min_views:
+        raise ValueError(
+            f"laser_cam: the board was found in {len(names)} of {len(cset.laser_views)} laser views, "
+            f"need at least {opts.min_views}"
+        )
+    cam = calibrate_camera("laser_cam", [obj] * len(names), [corners[n] for n in names], names,
+                           cset.laser_image_size, distortion=opts.distortion, min_views=opts.min_views,
+                           outlier_factor=opts.outlier_factor, outlier_floor_px=opts.outlier_floor_px)
+    warns = list(cam.warnings) + [f"laser view {n}: board not found" for n in missing]
+    sig = float(np.median([estimate_stripe_sigma(images[n]) for n in cam.view_names]))
+    cfg = StripeConfig(stripe_sigma_px=sig, min_segment_px=max(12.0, 4.0 * sig), rho_step_px=max(2.0, sig))
+    x0, x1, y0, y1 = board.checker_extent()
+    inset = 0.5 * board.square_mm
+    pts, per_view = {}, {}
+    for n in cam.view_names:
+        T = cam.pose(n)
+        r = process_stripe(images[n], cfg, camera=None)
+        cen = np.asarray(r.centres_px, dtype=np.float64).reshape(-1, 2)
+        if len(cen) == 0:
+            per_view[n] = {"points": 0, "reason": "no stripe found"}
+            continue
+        P = board_plane_points(cen, cam.K, cam.dist, T)
+        b = (P - T[:3, 3]) @ T[:3, :3]
+        ins = (b[:, 0] > x0 + inset) & (b[:, 0] < x1 - inset) & (b[:, 1] > y0 + inset) & (b[:, 1] < y1 - inset)
+        if ins.sum() < 20:
+            per_view[n] = {"points": int(ins.sum()), "reason": "fewer than 20 stripe points on the printed squares"}
+            continue
+        pts[n] = P[ins]
+    if len(pts) < 2:
+        raise ValueError(
+            f"light plane: stripe points on the board in {len(pts)} view(s), need at least 2 board poses "
+            f"(better 10 or more at different heights and tilts)"
+        )
+    plane = fit_light_plane(np.concatenate(list(pts.values())), n_views=len(pts))
+    nrm = plane.normal
+    c0 = np.array([0.0, 0.0, plane.C])
+    rms = {n: float(np.sqrt(np.mean(((P - c0) @ nrm) ** 2))) for n, P in pts.items()}
+    med = float(np.median(list(rms.values())))
+    thr = max(opts.outlier_factor * med, 0.05)
+    bad = [n for n, e in rms.items() if e > thr]
+    if bad and len(pts) - len(bad) >= 2:
+        for n in bad:
+            per_view[n] = {"points": len(pts[n]), "rms_mm": rms[n],
+                           "reason": f"stripe points {rms[n]:.3f} mm RMS off the plane > {thr:.3f} mm"}
+            del pts[n]
+        plane = fit_light_plane(np.concatenate(list(pts.values())), n_views=len(pts))
+        nrm = plane.normal
+        c0 = np.array([0.0, 0.0, plane.C])
+    for n, P in pts.items():
+        per_view[n] = {"points": len(P), "rms_mm": float(np.sqrt(np.mean(((P - c0) @ nrm) ** 2)))}
+    if len(pts) < 5:
+        warns.append(f"light plane from only {len(pts)} board poses (10 or more recommended)")
+    normals = np.array([cam.pose(n)[:3, 2] for n in pts])
+    spread = float(np.degrees(np.arccos(np.clip(np.abs(normals @ normals.T).min(), -1, 1))))
+    if spread < 10.0:
+        warns.append(f"light plane: the board poses are within {spread:.1f} deg of each other (tilt the board more)")
+    he_views = [v for v in cset.laser_views if v.T_base_flange is not None and v.name in cam.view_names]
+    he, refined, T_fc = (), None, np.eye(4)
+    if len(he_views) >= 3:
+        F = [v.T_base_flange for v in he_views]
+        C = [cam.pose(v.name) for v in he_views]
+        he, hw = calibrate_hand_eye(F, C, obj, methods=opts.hand_eye_methods)
+        warns += [f"laser {w}" for w in hw]
+        T_fc = he[0].T_flange_cam
+        if opts.refine_hand_eye:
+            refined = refine_hand_eye(he[0], F, [{"laser_cam": (corners[v.name], cam.K, cam.dist, np.eye(4))}
+                                                 for v in he_views], obj)
+            T_fc = refined.T_flange_cam
+    else:
+        warns.append("laser: fewer than 3 views with flange poses: T_flange_cam not calibrated (identity written)")
+    w, h = cset.laser_image_size
+    angle = float(np.degrees(np.arcsin(min(1.0, abs(nrm[2])))))
+    sensor = LaserSensor(
+        name="calibrated", camera=PinholeModel("laser_cam", w, h, cam.K, cam.dist),
+        plane=np.array([plane.A, plane.B, plane.C]), T_flange_cam=T_fc, standoff_mm=float(abs(plane.C)),
+        triangulation_angle_deg=float(np.clip(angle, 5.0, 80.0)),
+    )
+    return LaserResult(cam, plane, tuple(he), refined, sensor, per_view, tuple(warns))
+
+
+def _truth_errors_laser(res: LaserResult, truth_file: Path) -> dict:
+    from structured_light.laser import read_laser_calibration
+
+    true = read_laser_calibration(truth_file)
+    K, Kt = res.camera.K, true.camera.K
+    nt = true.plane_normal_cam
+    out = {
+        "camera": {"fx_rel_pct": 100 * (K[0, 0] / Kt[0, 0] - 1), "fy_rel_pct": 100 * (K[1, 1] / Kt[1, 1] - 1),
+                   "cx_px": K[0, 2] - Kt[0, 2], "cy_px": K[1, 2] - Kt[1, 2]},
+        "plane": {"normal_deg": float(np.degrees(np.arccos(min(1.0, abs(float(res.plane.normal @ nt)))))),
+                  "C_mm": float(res.plane.C - true.plane[2])},
+    }
+    for r in list(res.hand_eye) + ([res.refined] if res.refined is not None else []):
+        dt, dr = transform_error(r.T_flange_cam, true.T_flange_cam)
+        out[f"hand_eye_{r.method}"] = {"translation_mm": dt, "rotation_deg": dr}
+    return out
+
+
+def run_laser(
+    cset: CalibrationSet, out: Path, opts: CalibrateOptions = CalibrateOptions(),
+    progress: Callable[[int], None] | None = None,
+) -> LaserResult:
+    """The ``laser`` step: writes ``OUT/laser_calibration.yaml`` (structured_light.laser format) and a report."""
+    from structured_light.laser import LASER_CALIBRATION_FILE, write_laser_calibration
+
+    res = calibrate_laser_set(cset, opts, progress)
+    out.mkdir(parents=True, exist_ok=True)
+    write_laser_calibration(res.sensor, out / LASER_CALIBRATION_FILE)
+    dropped = [{"device": "laser_cam", "view": v, "reason": r} for v, r in res.camera.dropped]
+    dropped += [{"device": "light plane", "view": v, "reason": d["reason"]} for v, d in res.per_view.items()
+                if "reason" in d]
+    _plot_bars(
+        out / "laser.png",
+        {"board reprojection RMS (px)": dict(zip(res.camera.view_names, res.camera.per_view_rms_px, strict=True)),
+         "stripe to plane RMS (mm x 10)": {v: 10 * d["rms_mm"] for v, d in res.per_view.items() if "rms_mm" in d}},
+        "line-laser views", "residual", dropped={d["view"]: d["reason"] for d in dropped},
+    )
+    p = res.plane
+    summary = {
+        "laser_cam": {"fx_px": res.camera.K[0, 0], "fy_px": res.camera.K[1, 1], "cx_px": res.camera.K[0, 2],
+                      "cy_px": res.camera.K[1, 2], "rms_px": res.camera.rms_px, "views": len(res.camera.view_names)},
+        "light plane": {"A": p.A, "B": p.B, "C_mm": p.C, "rms_mm": p.rms_mm, "max_mm": p.max_mm,
+                        "points": p.n_points, "views": p.n_views},
+    }
+    for r in list(res.hand_eye) + ([res.refined] if res.refined is not None else []):
+        summary[f"hand-eye {r.method}"] = {"board_rms_mm": r.board_rms_mm, "axxb_trans_mm": r.axxb_trans_mm,
+                                           "axxb_rot_deg": r.axxb_rot_deg}
+    truth = None
+    if cset.truth and cset.truth.get("laser_sensor_file"):
+        truth = _truth_errors_laser(res, cset.truth["laser_sensor_file"])
+    report = {
+        "step": "laser", "set": str(cset.folder), "fingerprint": fingerprint(cset), "options": opts.__dict__,
+        "method": "laser camera: cv2.calibrateCamera on the small board; light plane Z_C = A X_C + B Y_C + C "
+                  "(seed 000 eq. 3) by total least squares on stripe centres (grey gravity per column) "
+                  "intersected with each view's board plane; hand-eye as for the rig",
+        "summary": summary, "warnings": list(res.warnings), "dropped": dropped,
+        "laser_cam": _cal_dict(res.camera), "per_view": res.per_view,
+        "T_flange_cam": res.sensor.T_flange_cam, "figures": ["laser.png"], "truth": truth,
+    }
+    write_step_report(out, "laser", report)
+    return res
+
+
+RUNNERS = {"cameras": None, "projector": None, "hand-eye": None, "laser": None}
+
+
 def default_out(folder: Path) -> Path:
     """Default output folder of ``globallocal calibrate``: ``<set>-calibration`` next to the set."""
     folder = Path(folder)
@@ -836,6 +1046,11 @@ def summarize(step: str, res: object) -> StepSummary:
              f"({len(pc.intrinsics.view_names)} coded views, {pc.corners_used} corners); "
              f"|Tp| {np.linalg.norm(pc.extrinsics.T):.3f} mm, rms {pc.extrinsics.rms_px:.3f} px")
         return StepSummary(step, t, res.warnings)
+    if isinstance(res, LaserResult):
+        p = res.plane
+        t = (f"laser cam fx {res.camera.K[0, 0]:.2f} px, rms {res.camera.rms_px:.3f} px; light plane "
+             f"Z = {p.A:.5f} X + {p.B:.5f} Y + {p.C:.3f}, residual {p.rms_mm:.4f} mm RMS over {p.n_views} poses")
+        return StepSummary(step, t, res.warnings)
     if isinstance(res, HandEyeSetResult):
         b = res.best
         t = (f"T_flange_cam0 by {b.method}: |t| {np.linalg.norm(b.T_flange_cam[:3, 3]):.3f} mm, board spread "
@@ -852,6 +1067,9 @@ __all__ = [
 ]
 
 
+RUNNERS.update({"cameras": run_cameras, "projector": run_projector, "hand-eye": run_hand_eye, "laser": run_laser})
+
+
 # --------------------------------------------------------------- simulation
 def simulate_calibration_set(
     out: Path,
@@ -865,6 +1083,7 @@ def simulate_calibration_set(
     bit_depth: int = 8,
     robot_noise_mm: float = 0.0,
     robot_noise_deg: float = 0.0,
+    n_laser_views: int = 0,
     board=None,  # noqa: ANN001 - Checkerboard
     force: bool = False,
     progress: Callable[[int], None] | None = None,
@@ -881,6 +1100,8 @@ def simulate_calibration_set(
         coded_cameras: Cameras that record the Gray codes.
         bit_depth: 8 or 16.
         robot_noise_mm, robot_noise_deg: Error of the reported flange poses.
+        n_laser_views: Line-laser views (the profile's line-laser sensor of
+            :mod:`structured_light.laser` on a small board).
         board: The checkerboard (default :class:`~structured_light.calib_target.Checkerboard`).
         force: Replace an existing folder.
         progress: Called with 1 per written view.
@@ -910,10 +1131,22 @@ def simulate_calibration_set(
         calib, board=board, noise=nz, seed=seed, n_views=n_views, n_coded=n_coded, coded_cameras=coded_cameras,
         bit_depth=bit_depth, robot_noise_mm=robot_noise_mm, robot_noise_deg=robot_noise_deg,
     )
+    laser_kw: dict = {}
+    if n_laser_views:
+        from structured_light.calib_target import simulate_laser_views
+        from structured_light.laser import write_laser_calibration
+
+        sensor, lboard, T_lb, _, lviews = simulate_laser_views(
+            prof.name, noise=nz, seed=seed, n_views=n_laser_views, bit_depth=bit_depth,
+            robot_noise_mm=robot_noise_mm, robot_noise_deg=robot_noise_deg,
+        )
+        laser_kw = dict(laser_views=lviews, laser_image_size=(sensor.camera.width, sensor.camera.height),
+                        laser_board=lboard, laser_truth_writer=lambda p: write_laser_calibration(sensor, p),
+                        truth_extra={"T_base_laser_board": T_lb})
     return write_calibration_set(
         out, board=board, patterns=patterns, image_size=(calib.cam0.width, calib.cam0.height),
         projector_size=(calib.projector.width, calib.projector.height), views=views, bit_depth=bit_depth,
-        truth=truth, force=force, progress=progress,
+        truth=truth, force=force, progress=progress, **laser_kw,
         extra={"rig_profile": prof.name, "noise": nz.name, "seed": int(seed), "created_by": "globallocal simulate-calibration",
                "robot_noise": {"mm": robot_noise_mm, "deg": robot_noise_deg}},
     )

@@ -543,9 +543,10 @@ def _calibrate(step: str, capture_dir: Path, out: Path | None, distortion: str =
         cset = cal.open_set(capture_dir)
         dest = out if out is not None else cal.default_out(capture_dir)
         steps = [s for s in cal.STEPS if s != "laser" or cset.laser_views] if step == "all" else [step]
-        n = len(cset.views) * 2 + len(cset.views)
+        totals = {"cameras": 2 * len(cset.views), "projector": len(cset.coded_views), "hand-eye": None,
+                  "laser": len(cset.laser_views)}
         for s in steps:
-            with task(f"calibrate {s}", n) as adv:
+            with task(f"calibrate {s}", totals[s]) as adv:
                 res = cal.RUNNERS[s](cset, dest, opts, adv)
             summary = cal.summarize(s, res)
             console.print(f"[bold]{s}[/]: {summary.text}", highlight=False)

@@ -774,3 +774,172 @@ def simulate_calibration_views(
             )
 
     return truth, patterns, plans, _views()
+
+
+# ------------------------------------------------------- line-laser views
+def laser_board() -> Checkerboard:
+    """The small board for the line-laser sensor (its field is about 53 x 42 mm at 150 mm)."""
+    return Checkerboard(cols=13, rows=10, square_mm=2.6, margin_mm=2.2)
+
+
+def _ring_light(cam: PinholeModel) -> PinholeModel:
+    """A wide light source at the camera (a ring light), modelled as a pinhole 'projector'."""
+    f = 0.35 * float(cam.K[0, 0])
+    K = np.array([[f, 0.0, (cam.width - 1) / 2], [0.0, f, (cam.height - 1) / 2], [0.0, 0.0, 1.0]])
+    return PinholeModel("ring_light", cam.width, cam.height, K, np.zeros(5), cam.T_base_dev)
+
+
+def _stripe_on_board(sensor, board: Checkerboard, T_base_board: np.ndarray, T_base_cam: np.ndarray) -> float:  # noqa: ANN001
+    """Length (mm) of the light plane's line across the printed squares (0 if it misses)."""
+    T_bl = T_base_cam @ sensor.emitter_pose()
+    o, n = T_bl[:3, 3], T_bl[:3, 1]
+    Tb = T_base_board
+    # points (x, y, 0) in the board frame with n . (Tb p - o) = 0  ->  a x + b y = c
+    a, b = n @ Tb[:3, 0], n @ Tb[:3, 1]
+    c = n @ (o - Tb[:3, 3])
+    x0, x1, y0, y1 = board.checker_extent()
+    pts = []
+    if abs(b) > 1e-9:
+        for x in (x0, x1):
+            y = (c - a * x) / b
+            if y0 <= y <= y1:
+                pts.append((x, y))
+    if abs(a) > 1e-9:
+        for y in (y0, y1):
+            x = (c - b * y) / a
+            if x0 <= x <= x1:
+                pts.append((x, y))
+    if len(pts) < 2:
+        return 0.0
+    p = np.array(pts)
+    return float(np.max(np.linalg.norm(p[:, None] - p[None], axis=2)))
+
+
+def plan_laser_views(
+    sensor,  # noqa: ANN001 - structured_light.laser.LaserSensor
+    board: Checkerboard,
+    T_base_board: np.ndarray,
+    *,
+    n_views: int,
+    rng: np.random.Generator,
+    max_tilt_deg: float = 35.0,
+    max_roll_deg: float = 30.0,
+    shift_mm: float = 6.0,
+    distance_range_mm: tuple[float, float] = (-25.0, 20.0),
+    min_stripe_fraction: float = 0.5,
+    max_tries: int = 20000,
+) -> list[ViewPlan]:
+    """Seeded line-laser sensor poses that see the whole small board with the stripe across it.
+
+    The camera starts ``standoff_mm`` above the board centre looking down the
+    board normal; each pose tilts it about a random in-plane axis through the
+    board centre (stratified up to ``max_tilt_deg``), rolls it, shifts it and
+    changes its distance. A pose is kept when the camera sees the whole board
+    (half its border included) at less than 55 degrees incidence and the light
+    plane crosses the printed squares over at least ``min_stripe_fraction`` of
+    the board's shorter side. ``ViewPlan.T_base_cam0`` holds the laser camera's pose.
+    """
+    Tb = check_transform(T_base_board, name="T_base_board")
+    centre = Tb[:3, :3] @ board.center() + Tb[:3, 3]
+    up = -Tb[:3, 2]
+    # nominal: camera z = board z (looking into the board), camera x = board x
+    T0 = np.eye(4)
+    T0[:3, :3] = Tb[:3, :3]
+    T0[:3, 3] = centre - Tb[:3, 2] * sensor.standoff_mm
+    x0, x1, y0, y1 = board.checker_extent()
+    need = min_stripe_fraction * min(x1 - x0, y1 - y0)
+    cam = sensor.camera
+    T_fc_inv = _inv(sensor.T_flange_cam)
+    strata = rng.permutation(n_views)
+    plans: list[ViewPlan] = []
+    tries = 0
+    while len(plans) < n_views:
+        tries += 1
+        if tries > max_tries:
+            raise ValueError(f"could not place {n_views} line-laser views in {max_tries} tries")
+        k = len(plans)
+        tilt = max_tilt_deg * np.sqrt((strata[k] + rng.uniform()) / n_views)
+        az = rng.uniform(0, 2 * np.pi)
+        axis = np.cos(az) * Tb[:3, 0] + np.sin(az) * Tb[:3, 1]
+        R = Rotation.from_rotvec(np.radians(tilt) * axis).as_matrix()
+        R = R @ Rotation.from_rotvec(np.radians(rng.uniform(-max_roll_deg, max_roll_deg)) * up).as_matrix()
+        T = np.eye(4)
+        T[:3, :3] = R @ T0[:3, :3]
+        T[:3, 3] = centre + R @ (T0[:3, 3] - centre)
+        T[:3, 3] += rng.uniform(-shift_mm, shift_mm) * T[:3, 0] + rng.uniform(-shift_mm, shift_mm) * T[:3, 1]
+        T[:3, 3] -= rng.uniform(*distance_range_mm) * T[:3, 2]
+        cam_b = replace(cam, T_base_dev=T)
+        m = 0.5 * board.margin_mm
+        edge = np.array([[x0 - m, y0 - m, 0], [x1 + m, y0 - m, 0], [x1 + m, y1 + m, 0], [x0 - m, y1 + m, 0]])
+        t = np.linspace(0, 1, 9)[:, None]
+        pts = np.concatenate([edge[i] + t * (edge[(i + 1) % 4] - edge[i]) for i in range(4)])
+        px, depth = cam_b.project(pts @ Tb[:3, :3].T + Tb[:3, 3])
+        if not _inside(px, depth, cam.width, cam.height, 0.02 * cam.width):
+            continue
+        view = cam_b.center_base - centre
+        if abs(up @ view) / np.linalg.norm(view) < np.cos(np.radians(55.0)):
+            continue
+        if _stripe_on_board(sensor, board, Tb, T) < need:
+            continue
+        plans.append(ViewPlan(name=f"laser_{k:03d}", coded=False, T_base_cam0=T, T_base_flange=T @ T_fc_inv))
+    return plans
+
+
+def simulate_laser_views(
+    profile: str,
+    *,
+    board: Checkerboard | None = None,
+    noise: NoiseProfile,
+    laser_noise: str = "shop",
+    seed: int,
+    n_views: int = 30,
+    bit_depth: int = 8,
+    robot_noise_mm: float = 0.0,
+    robot_noise_deg: float = 0.0,
+) -> tuple[object, Checkerboard, np.ndarray, list[ViewPlan], Iterator[dict]]:
+    """Plan and lazily render line-laser calibration views with :mod:`structured_light.laser`.
+
+    Each view is a board picture (ring light at the camera, radiometry of
+    ``noise``) and a stripe picture (``SimulatedLaserScanner.render`` of the
+    board as a two-triangle mesh on the table, laser noise ``laser_noise``),
+    both from the laser sensor's camera at the same flange pose.
+
+    Returns:
+        ``(true_sensor, board, T_base_board, plans, views)``; each view is a dict
+        ``{"name", "T_base_flange", "board", "stripe", "truth"}``.
+    """
+    from structured_light.laser import SimulatedLaserScanner, get_laser_sensor
+
+    sensor = get_laser_sensor(profile)
+    board = board or laser_board()
+    rng = np.random.default_rng(seed + 31337)
+    Tb = default_board_pose(board, seed=seed + 1, z_mm=3.0)
+    Tb[:3, 3] += np.array([0.0, 80.0, 0.0])  # beside the large board
+    plans = plan_laser_views(sensor, board, Tb, n_views=n_views, rng=rng)
+    x0, x1, y0, y1 = board.board_extent()
+    quad = np.array([[x0, y0, 0.0], [x1, y0, 0.0], [x1, y1, 0.0], [x0, y1, 0.0]]) @ Tb[:3, :3].T + Tb[:3, 3]
+    scanner = SimulatedLaserScanner(sensor, quad, np.array([[0, 1, 2], [0, 2, 3]]), table_top_z_mm=0.0,
+                                    noise=laser_noise, seed=seed + 5, bit_depth=bit_depth)
+    rng_robot = np.random.default_rng(seed + 23)
+
+    def _views() -> Iterator[dict]:
+        rng_img = np.random.default_rng(seed + 4242)
+        texture = board_texture(board, rng_img)
+        rays = camera_rays(sensor.camera)
+        cache: dict = {}
+        for plan in plans:
+            cam_b = replace(sensor.camera, T_base_dev=plan.T_base_cam0)
+            r = render_board(board, Tb, cam_b, _ring_light(cam_b), (Pattern("white"),), noise, rng_img,
+                             texture=texture, rays_cam=rays, working_distance_mm=sensor.standoff_mm,
+                             bit_depth=bit_depth, projector_cache=cache)
+            stripe = scanner.render(plan.T_base_flange, rng_img)
+            dT = np.eye(4)
+            dT[:3, :3] = Rotation.from_rotvec(np.radians(robot_noise_deg) * rng_robot.standard_normal(3)).as_matrix()
+            dT[:3, 3] = robot_noise_mm * rng_robot.standard_normal(3)
+            yield {
+                "name": plan.name, "T_base_flange": plan.T_base_flange @ dT, "board": r.images[0], "stripe": stripe,
+                "truth": {"T_base_cam": plan.T_base_cam0, "T_base_flange": plan.T_base_flange,
+                          "corners_px": r.corners_px},
+            }
+
+    return sensor, board, Tb, plans, _views()

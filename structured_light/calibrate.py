@@ -1077,3 +1077,33 @@ def board_pose(obj: np.ndarray, img: np.ndarray, K: np.ndarray, dist: np.ndarray
         ok, rv, tv = cv2.solvePnP(o, p, K, dist)
     rv, tv = cv2.solvePnPRefineLM(o, p, K, dist, rv, tv)
     return rt_to_T(rv, tv)
+
+
+def estimate_stripe_sigma(image: np.ndarray, *, min_peak_dn: float = 30.0, half_window_px: int = 20) -> float:
+    """1-sigma half-width of a laser stripe that runs roughly along the image rows, px.
+
+    The per-column profiles around each column's brightest row (where it is
+    brighter than ``min_peak_dn`` above the column median) are averaged and the
+    sigma taken from the background-subtracted second moment. Used to match the
+    stripe processing to a sensor whose sheet thickness is not known.
+
+    Returns:
+        The sigma (px); 3.0 when no stripe is found.
+    """
+    img = np.asarray(image, dtype=np.float32)
+    if img.ndim != 2:
+        raise ValueError(f"stripe image must be 2D, got shape {img.shape}")
+    scale = 257.0 if np.asarray(image).dtype == np.uint16 else 1.0
+    h, w = img.shape
+    peak = img.argmax(axis=0)
+    base = np.median(img, axis=0)
+    cols = np.flatnonzero((img[peak, np.arange(w)] - base > min_peak_dn * scale) & (peak >= half_window_px)
+                          & (peak < h - half_window_px))
+    if len(cols) < 10:
+        return 3.0
+    off = np.arange(-half_window_px, half_window_px + 1)
+    prof = img[peak[cols][:, None] + off[None, :], cols[:, None]] - base[cols][:, None]
+    prof = np.clip(prof.mean(axis=0), 0.0, None)
+    prof = np.clip(prof - 0.05 * prof.max(), 0.0, None)
+    m = (prof * off).sum() / prof.sum()
+    return float(np.clip(np.sqrt((prof * (off - m) ** 2).sum() / prof.sum()), 0.5, 20.0))
