@@ -20,7 +20,6 @@ Workers report stage progress through small JSON files in ``RESULTS/.progress``
 from __future__ import annotations
 
 import csv
-import inspect
 import io
 import json
 import logging
@@ -42,8 +41,12 @@ log = logging.getLogger(__name__)
 
 #: Files a results folder must hold to count as complete (docs/results-format.md).
 RESULT_REQUIRED_FILES = ("report.json", "config.json", "cloud.ply", "cloud_meta.npz", "coarse_path.csv")
-#: Stages in pipeline order (keys of ``report.json``'s ``timings_s``); one progress bar each.
-STAGES = ("decode", "segment", "seam_points", "path", "refine", "poses", "export")
+#: Known pipeline steps in order (keys of ``report.json``'s ``timings_s``); a progress bar is
+#: added for every step the pipeline reports, in this order (unknown steps at the end).
+STAGES = ("load", "decode", "preprocess", "segment", "seam_points", "path", "refine", "poses", "export",
+          "accuracy", "write")
+#: Keys of ``timings_s`` that are sums or groups, not steps.
+_NOT_STEPS = ("total", "coarse", "start")
 SUMMARY_JSON = "summary.json"
 SUMMARY_CSV = "summary.csv"
 PROGRESS_DIR = ".progress"
@@ -153,44 +156,18 @@ def pipeline_runner(capture_dir: Path, out_dir: Path, config: PipelineConfig,
         capture_dir: The capture set.
         out_dir: Results folder to write (does not exist yet).
         config: Pipeline configuration.
-        stage_progress: Called with a stage name when the pipeline finishes it
-            (if the pipeline reports stages).
+        stage_progress: Called with each step's name when the pipeline finishes it.
 
     Returns:
         The report (``report.json``).
     """
-    from globallocal import pipeline
+    from globallocal.pipeline import run_capture
 
-    fn = pipeline.run_capture
-    params = inspect.signature(fn).parameters
-    kwargs: dict = {}
-    for key in ("progress", "on_stage", "stage_callback"):
-        if key in params:
-            kwargs[key] = _stage_adapter(stage_progress)
-            break
-    if "out" in params or "out_dir" in params:
-        kwargs["out" if "out" in params else "out_dir"] = out_dir
-        if "config" in params:
-            kwargs["config"] = config
-        first = next(iter(params))
-        report = fn(capture_dir, **kwargs) if first not in kwargs else fn(**{first: capture_dir}, **kwargs)
-    else:
-        report = fn(capture_dir, config, out_dir, **kwargs)
-    if isinstance(report, dict):
-        return report
-    rp = Path(out_dir) / "report.json"
-    return json.loads(rp.read_text()) if rp.is_file() else {}
-
-
-def _stage_adapter(stage_progress: Callable[[str], None]) -> Callable:
-    """A pipeline progress callback that forwards stage names (strings) and ignores counts."""
-
-    def cb(*args: object, **kwargs: object) -> None:
-        stage = kwargs.get("stage", args[0] if args else None)
+    def progress(stage: object, *_args: object, **_kwargs: object) -> None:
         if isinstance(stage, str):
             stage_progress(stage)
 
-    return cb
+    return run_capture(capture_dir, config, out_dir, progress=progress)
 
 
 @dataclass(frozen=True)
@@ -279,11 +256,13 @@ class _InlineExecutor(Executor):
 
 # ------------------------------------------------------------- progress bars
 class _Bars:
-    """Rich bars: overall (sets finished) and one per stage (sets past that stage)."""
+    """Rich bars: overall (sets finished) and one per pipeline step (sets past that step)."""
 
     def __init__(self, total: int, *, enabled: bool) -> None:
         self.enabled = enabled
-        self.stage_counts = dict.fromkeys(STAGES, 0)
+        self.total = total
+        self.stage_counts: dict[str, int] = {}
+        self.stage_ids: dict[str, int] = {}
         if not enabled:
             return
         from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
@@ -293,16 +272,19 @@ class _Bars:
         self.prog = Progress(TextColumn("[bold]{task.description:<12}"), BarColumn(), MofNCompleteColumn(),
                              TimeElapsedColumn(), console=console, transient=False)
         self.overall = self.prog.add_task("all sets", total=total)
-        self.stage_ids = {s: self.prog.add_task(s, total=total) for s in STAGES}
         self.prog.start()
 
     def set_stage_counts(self, counts: dict[str, int]) -> None:
-        for s in STAGES:
-            c = counts.get(s, 0)
-            if c != self.stage_counts[s]:
-                self.stage_counts[s] = c
-                if self.enabled:
-                    self.prog.update(self.stage_ids[s], completed=c)
+        for s in _ordered(counts):
+            c = counts[s]
+            if self.stage_counts.get(s) == c:
+                continue
+            self.stage_counts[s] = c
+            if not self.enabled:
+                continue
+            if s not in self.stage_ids:
+                self.stage_ids[s] = self.prog.add_task(s, total=self.total)
+            self.prog.update(self.stage_ids[s], completed=c)
 
     def finished(self, n: int) -> None:
         if self.enabled:
@@ -313,8 +295,15 @@ class _Bars:
             self.prog.stop()
 
 
+def _ordered(names: object) -> list[str]:
+    """Step names in pipeline order, unknown ones after, sums and groups left out."""
+    rank = {s: i for i, s in enumerate(STAGES)}
+    keep = [n for n in names if isinstance(n, str) and n not in _NOT_STEPS]  # type: ignore[union-attr]
+    return sorted(keep, key=lambda n: (rank.get(n, len(rank)), n))
+
+
 def _stage_counts(progress_dir: Path, done_stages: dict[str, set[str]]) -> dict[str, int]:
-    """Sets past each stage: finished sets' report timings plus live progress files."""
+    """Sets past each step: finished sets' report timings plus live progress files."""
     live: dict[str, set[str]] = {k: set(v) for k, v in done_stages.items()}
     for f in progress_dir.glob("*.json"):
         try:
@@ -322,7 +311,8 @@ def _stage_counts(progress_dir: Path, done_stages: dict[str, set[str]]) -> dict[
         except (OSError, json.JSONDecodeError):
             continue
         live.setdefault(d.get("name", f.stem), set()).update(d.get("stages", []))
-    return {s: sum(s in v for v in live.values()) for s in STAGES}
+    names = {s for v in live.values() for s in v}
+    return {s: sum(s in v for v in live.values()) for s in _ordered(names)}
 
 
 # ------------------------------------------------------------------ the batch
@@ -405,7 +395,7 @@ def run_batch(
         # spawn: no fork of a process that holds threads (open3d, viser, BLAS)
         ex = ProcessPoolExecutor(max_workers=min(jobs, max(len(tasks), 1)), mp_context=mp.get_context("spawn"))
     bars = _Bars(len(dirs), enabled=show_progress)
-    done_stages: dict[str, set[str]] = {outcomes[i].name: set(STAGES) for i in outcomes}
+    done_stages: dict[str, set[str]] = {outcomes[i].name: set(outcomes[i].timings_s) for i in outcomes}
     bars.finished(len(outcomes))
     bars.set_stage_counts(_stage_counts(progress_dir, done_stages))
     try:
@@ -428,9 +418,15 @@ def run_batch(
                     res = SetOutcome(tasks[i].name, tasks[i].capture_dir, tasks[i].out_dir, "failed",
                                      reason=f"{type(exc).__name__}: {exc}")
                 outcomes[i] = res
-                stages = set(res.timings_s) if res.status == "ok" else set()
-                done_stages[res.name] = stages | ({"start"} if res.status == "ok" else set())
-                (progress_dir / f"{res.name}.json").unlink(missing_ok=True)
+                pf = progress_dir / f"{res.name}.json"
+                if res.status == "ok":
+                    done_stages[res.name] = set(res.timings_s)
+                else:  # the steps a failed set got through still count
+                    try:
+                        done_stages[res.name] = set(json.loads(pf.read_text()).get("stages", []))
+                    except (OSError, json.JSONDecodeError):
+                        done_stages[res.name] = set()
+                pf.unlink(missing_ok=True)
                 if res.status == "failed":
                     log.warning("%s failed: %s", res.name, res.reason)
             bars.finished(len(outcomes))
@@ -458,10 +454,8 @@ def _acc(o: SetOutcome, which: str, key: str, axis: int | None = None) -> float 
 
 def summary_rows(summary: BatchSummary) -> tuple[list[str], list[list[object]]]:
     """Header and rows of the per-set table (accuracy in mm, times in s)."""
-    timing_keys = [s for s in STAGES if any(s in o.timings_s for o in summary.sets)]
-    timing_keys += sorted({k for o in summary.sets for k in o.timings_s} - set(STAGES) - {"total"})
-    if any("total" in o.timings_s for o in summary.sets):
-        timing_keys.append("total")
+    keys = {k for o in summary.sets for k in o.timings_s}
+    timing_keys = _ordered(keys) + [k for k in _NOT_STEPS if k in keys]
     header = ["set", "status", "reason"]
     acc_cols = []
     for which in ("coarse", "fine"):

@@ -13,6 +13,7 @@ from pathlib import Path
 import pytest
 
 from globallocal.batch import RESULT_REQUIRED_FILES, is_complete, run_batch, set_names, summary_table
+from web_viewer.devdata import build_sample_results
 
 
 def fake_runner(capture_dir: Path, out_dir: Path, config, stage_progress) -> dict:  # noqa: ANN001
@@ -130,3 +131,25 @@ def test_any_executor_and_bad_arguments(tmp_path):
 
 def test_set_names_are_unique():
     assert set_names([Path("/a/s1"), Path("/b/s1"), Path("/c/demo/capture")]) == ["s1", "s1-2", "demo"]
+
+
+@pytest.fixture(scope="session")
+def sample_results(tmp_path_factory) -> Path:
+    """Pipeline results of the zig-zag set, test profile (shared with test_viewer and test_browser)."""
+    return build_sample_results(tmp_path_factory.getbasetemp() / "viewer_sample")[0]
+
+
+def test_real_pipeline_in_a_worker_process(sample_results):
+    # the sample was made by run_batch(jobs=2): the real pipeline in a spawned worker process
+    data = json.loads((sample_results / "summary.json").read_text())
+    assert data["jobs"] == 2 and data["counts"]["failed"] == 0
+    row = next(csv.DictReader((sample_results / "summary.csv").open()))
+    assert row["set"] == "zigzag" and row["status"] in ("ok", "skipped")
+    report = json.loads((sample_results / "zigzag" / "report.json").read_text())
+    assert {"decode", "segment", "seam_points", "path"} <= set(report["timings_s"])
+    assert max(report["accuracy"]["coarse"]["rmse_mm"]) < 0.3
+    assert is_complete(sample_results / "zigzag") and _leftovers(sample_results) == []
+    # a second run finds the set complete and skips it
+    again = run_batch([sample_results.parent / "captures" / "zigzag"], out=sample_results, jobs=2, show_progress=False)
+    assert [s.status for s in again.sets] == ["skipped"]
+    assert again.sets[0].accuracy["coarse"]["rmse_mm"] == report["accuracy"]["coarse"]["rmse_mm"]

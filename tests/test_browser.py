@@ -16,7 +16,7 @@ import numpy as np
 import pytest
 
 from web_viewer.app import ViewerApp
-from web_viewer.devdata import ensure_dev_batch
+from web_viewer.devdata import build_sample_results
 
 pytestmark = pytest.mark.browser
 
@@ -30,8 +30,9 @@ CONNECTED = "() => !document.body.innerText.includes('Connecting')"
 
 
 @pytest.fixture(scope="session")
-def viewer_results(tmp_path_factory) -> Path:
-    return ensure_dev_batch(tmp_path_factory.getbasetemp() / "viewer_data")
+def sample_results(tmp_path_factory) -> Path:
+    """Pipeline results of the zig-zag set, test profile (shared with test_viewer and test_batch)."""
+    return build_sample_results(tmp_path_factory.getbasetemp() / "viewer_sample")[0]
 
 
 @pytest.fixture(scope="module")
@@ -49,7 +50,7 @@ def browser():
         br.close()
 
 
-def _wait_until(fn, timeout: float = 20.0) -> bool:  # noqa: ANN001
+def _wait_until(fn, timeout: float = 60.0) -> bool:  # noqa: ANN001
     t0 = time.time()
     while time.time() - t0 < timeout:
         if fn():
@@ -65,12 +66,11 @@ def _scene_pixels(png: bytes, panel_px: int) -> np.ndarray:
     return img[int(0.3 * h):int(0.7 * h), int(0.25 * w_scene):int(0.75 * w_scene)]
 
 
-def test_viewer_in_chromium(browser, viewer_results, tmp_path):
-    app = ViewerApp(viewer_results, port=0)
+def test_viewer_in_chromium(browser, sample_results, tmp_path):
+    app = ViewerApp(sample_results, port=0, max_points=30_000)  # software WebGL: keep frames quick
     try:
-        app.gui_set.value = "zigzag"
-        assert app.wait_idle(60)
-        page = browser.new_page(viewport={"width": 1280, "height": 800}, accept_downloads=True)
+        page = browser.new_page(viewport={"width": 1100, "height": 700}, accept_downloads=True)
+        page.set_default_timeout(90_000)  # software WebGL on a busy 2-core machine: the first frames are slow
         page.goto(app.url)
         page.wait_for_function(CONNECTED, timeout=60_000)
         assert _wait_until(lambda: len(app.server.get_clients()) == 1)
@@ -96,13 +96,13 @@ def test_viewer_in_chromium(browser, viewer_results, tmp_path):
         assert after.shape != before.shape or not np.allclose(after, before)
 
         # export buttons download the job files
-        with page.expect_download(timeout=30_000) as dl:
+        with page.expect_download(timeout=90_000) as dl:
             page.get_by_role("button", name="csv", exact=True).click()
         csv_path = Path(dl.value.path())
         assert dl.value.suggested_filename.endswith(".csv")
         lines = csv_path.read_text().splitlines()
         assert len(lines) >= len(app.poses)
-        with page.expect_download(timeout=30_000) as dl:
+        with page.expect_download(timeout=90_000) as dl:
             page.get_by_role("button", name="krl", exact=True).click()
         data = Path(dl.value.path()).read_bytes()
         names = zipfile.ZipFile(io.BytesIO(data)).namelist() if dl.value.suggested_filename.endswith(".zip") else [
@@ -112,7 +112,7 @@ def test_viewer_in_chromium(browser, viewer_results, tmp_path):
         # the 3D view shows something in its centre
         # hide the software-WebGL notice and the download notices (clicking them away races their animation)
         page.add_style_tag(content=".mantine-Notification-root { display: none !important; }")
-        page.mouse.move(5, 795)  # no tooltip of the last button
+        page.mouse.move(5, 695)  # no tooltip of the last button
         panel = 400
         blank = True
         for _ in range(40):  # software WebGL takes a moment for the first frames

@@ -5,6 +5,7 @@ from __future__ import annotations
 import csv
 import io
 import os
+import shutil
 import signal
 import socket
 import subprocess
@@ -21,21 +22,43 @@ import pytest
 from pointcloud.types import LABEL_SEAM
 from web_viewer import app as viewer_app
 from web_viewer.app import SEGMENT_COLORS, ViewerApp, decimate, error_colors, segment_colors
-from web_viewer.devdata import ensure_dev_batch
+from web_viewer.devdata import build_sample_results
 from web_viewer.results import find_result_sets, load_result_set
 
 ROOT = Path(__file__).resolve().parents[1]
 
 
 @pytest.fixture(scope="session")
-def viewer_results(tmp_path_factory) -> Path:
-    """A batch results folder with a zig-zag and a straight set (shared with test_browser)."""
-    return ensure_dev_batch(tmp_path_factory.getbasetemp() / "viewer_data")
+def sample_results(tmp_path_factory) -> Path:
+    """Pipeline results of the zig-zag set, test profile (shared with test_browser and test_batch)."""
+    return build_sample_results(tmp_path_factory.getbasetemp() / "viewer_sample")[0]
+
+
+@pytest.fixture(scope="module")
+def viewer_results(sample_results, tmp_path_factory) -> Path:
+    """A batch folder: the zig-zag set, and ``zigzag-fine``, the same with a planted fine path."""
+    from pointcloud.pathio import write_path_csv
+    from pointcloud.types import SeamPath
+
+    root = tmp_path_factory.mktemp("viewer_batch")
+    shutil.copytree(sample_results / "zigzag", root / "zigzag")
+    shutil.copytree(sample_results / "zigzag", root / "zigzag-fine")
+    coarse = load_result_set(root / "zigzag").coarse
+    rng = np.random.default_rng(0)
+    idx = np.arange(0, len(coarse), 2)
+    fine = SeamPath(
+        points_base=coarse.points_base[idx] + rng.normal(0, 0.02, (len(idx), 3)),
+        tangents_base=coarse.tangents_base[idx], arc_length_mm=coarse.arc_length_mm[idx],
+        normals_base=coarse.normals_base[idx], confidence=coarse.confidence[idx], source="fine",
+        groove={"depth_mm": np.full(len(idx), 10.0)},
+    )
+    write_path_csv(fine, root / "zigzag-fine" / "fine_path.csv")
+    return root
 
 
 @pytest.fixture
 def viewer(viewer_results):
-    app = ViewerApp(viewer_results, port=0)
+    app = ViewerApp(viewer_results, port=0, max_points=60_000)
     yield app
     app.stop()
 
@@ -56,31 +79,34 @@ def test_scene_nodes_and_their_data(viewer, viewer_results):
     assert viewer.server.get_host() == "127.0.0.1"
     assert viewer.url == f"http://127.0.0.1:{viewer.port}"
     assert _get(viewer.url) == 200
-    assert viewer.set_names == ["straight", "zigzag"]
-    res = load_result_set(find_result_sets(viewer_results)[0])
+    assert viewer.set_names == ["zigzag", "zigzag-fine"]
+    res = load_result_set(viewer_results / "zigzag")
     scene = viewer.server.scene
 
     cloud = scene.get_handle_by_name("/cloud")
+    idx = viewer._cloud_idx
+    assert len(idx) == min(len(res.points_base), viewer.max_points)  # decimated to the point budget
     assert cloud.precision == "float32" and cloud.points.dtype == np.float32
-    np.testing.assert_allclose(cloud.points, res.points_base.astype(np.float32), atol=1e-4)  # no float16 rounding
-    np.testing.assert_array_equal(cloud.colors, segment_colors(res.labels))
+    np.testing.assert_allclose(cloud.points, res.points_base[idx].astype(np.float32), atol=1e-4)  # no float16
+    np.testing.assert_array_equal(cloud.colors, segment_colors(res.labels[idx]))
     assert set(map(tuple, cloud.colors)) <= set(SEGMENT_COLORS.values())
 
     coarse = scene.get_handle_by_name("/paths/coarse")
     assert coarse.points.shape == (len(res.coarse) - 1, 2, 3)
     np.testing.assert_allclose(coarse.points[:, 0], res.coarse.points_base[:-1], atol=1e-4)
-    fine = scene.get_handle_by_name("/paths/fine")
-    np.testing.assert_allclose(fine.points[-1, 1], res.fine.points_base[-1], atol=1e-4)
     truth = scene.get_handle_by_name("/paths/truth")
     assert truth is not None and len(truth.points) > len(res.coarse)
-    # per-station error colours: the stand-in coarse path is off by up to ~0.3 mm, so not all green
+    assert scene.get_handle_by_name("/paths/fine") is None  # this set has no fine path
+    # per-station error colours, the same errors as report.json's
     err = scene.get_handle_by_name("/errors/coarse")
-    dev = np.linalg.norm(err.points - res.coarse.points_base.astype(np.float32), axis=1)
-    assert dev.max() < 1e-3 and len(np.unique(err.colors, axis=0)) > 3
+    np.testing.assert_allclose(err.points, res.coarse.points_base.astype(np.float32), atol=1e-4)
+    assert len(np.unique(err.colors, axis=0)) > 3
+    dev = viewer_app.station_deviation(res.coarse, res.truth)
+    np.testing.assert_allclose(np.abs(dev).max(axis=0), res.report["accuracy"]["coarse"]["max_mm"], atol=1e-6)
 
     poses = scene.get_handle_by_name("/poses")
     assert type(poses).__name__ == "BatchedAxesHandle"
-    assert poses.batched_positions.shape == (len(viewer.poses), 3)
+    assert poses.batched_positions.shape == (len(viewer.poses), 3) == (len(res.coarse) + 2, 3)
     np.testing.assert_allclose(poses.batched_positions, viewer.poses.T_base_tcp[:, :3, 3], atol=1e-3)
     part = scene.get_handle_by_name("/part")
     assert part is not None and part.vertices.shape == res.mesh[0].shape
@@ -90,8 +116,9 @@ def test_scene_nodes_and_their_data(viewer, viewer_results):
     assert np.all(np.asarray(cam.look_at) > lo - 50) and np.all(np.asarray(cam.look_at) < hi + 50)
     assert tuple(cam.up) == (0.0, 0.0, 1.0) and cam.position[2] > hi[2]
     # the accuracy and timing panel
-    assert "| coarse |" in viewer.gui_table.content and "| fine |" in viewer.gui_table.content
-    assert "decode" in viewer.gui_table.content
+    rmse = res.report["accuracy"]["coarse"]["rmse_mm"]
+    assert f"| coarse | {rmse[0]:.2f} {rmse[1]:.2f} {rmse[2]:.2f} |" in viewer.gui_table.content
+    assert "| decode |" in viewer.gui_table.content and "| seam_points |" in viewer.gui_table.content
 
 
 def test_sliders_rerun_the_coarse_stage_and_the_poses(viewer):
@@ -151,14 +178,21 @@ def test_stages_run_off_the_event_loop(viewer, monkeypatch):
     assert calls[-1] == pytest.approx(0.95) and len(calls) <= 3  # waiting moves coalesced, the latest computed
 
 
-def test_dropdown_switches_sets(viewer):
-    pts0 = viewer.server.scene.get_handle_by_name("/cloud").points.copy()
-    viewer.gui_set.value = "zigzag"
-    assert viewer.wait_idle(60) and viewer.last_error is None
+def test_dropdown_switches_sets(viewer, viewer_results):
     assert viewer.result.name == "zigzag" and viewer.result.report["workpiece"] == "zigzag"
-    pts1 = viewer.server.scene.get_handle_by_name("/cloud").points
-    assert pts1.shape != pts0.shape or not np.allclose(pts1, pts0)
-    assert "zigzag" in viewer.gui_table.content
+    assert viewer.gui_pose_src.options == ("coarse",)
+    assert viewer.gui_set.options == ("zigzag", "zigzag-fine")
+
+    # a set with a fine path: drawn, error-coloured, and the poses follow it
+    viewer.gui_set.value = "zigzag-fine"
+    assert viewer.wait_idle(60) and viewer.last_error is None
+    fine = load_result_set(viewer_results / "zigzag-fine").fine
+    h = viewer.server.scene.get_handle_by_name("/paths/fine")
+    np.testing.assert_allclose(h.points[:, 0], fine.points_base[:-1], atol=1e-4)
+    assert viewer.server.scene.get_handle_by_name("/errors/fine") is not None
+    assert viewer.gui_pose_src.value == "fine" and viewer.pose_path.source == "fine"
+    assert len(viewer.poses) == len(fine) + 2
+    assert "| fine (viewer) |" in viewer.gui_table.content  # the report has no fine figures: computed here
 
 
 def test_clicking_a_torch_frame_shows_pose_and_error(viewer):

@@ -389,7 +389,8 @@ class ViewerApp:
         if res.mesh is not None:
             v, f = res.mesh
             scene.add_mesh_simple("/part", v.astype(np.float32), f.astype(np.uint32), color=(185, 185, 195),
-                                  opacity=0.35, side="double", visible=self.gui_show["part"].value)
+                                  opacity=0.35, side="double", cast_shadow=False, receive_shadow=False,
+                                  visible=self.gui_show["part"].value)
         else:
             scene.remove_by_name("/part")
         lo = np.percentile(res.points_base, 1, axis=0)
@@ -612,6 +613,8 @@ class ViewerApp:
         acc = dict(res.report.get("accuracy", {}))
         if res.truth is not None and self.coarse is not None:
             acc["coarse (viewer)"] = accuracy(self.coarse, res.truth)
+        if res.truth is not None and res.fine is not None and "fine" not in acc:
+            acc["fine (viewer)"] = accuracy(res.fine, res.truth)
         rows = ["| path | RMSE x y z | max x y z | RMSE 3D | cover |", "|---|---|---|---|---|"]
         for key, a in acc.items():
             if isinstance(a, dict):

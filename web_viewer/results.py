@@ -199,12 +199,14 @@ def _plane(report: dict, meta: dict, points: np.ndarray, labels: np.ndarray) -> 
 
 
 def _seg_value(report: dict, meta: dict, key: str) -> object:
-    """A segmentation value saved in ``cloud_meta.npz`` or ``report.json`` (``segmentation.*``)."""
+    """A segmentation value saved in ``cloud_meta.npz`` or ``report.json`` (``segmentation.*`` or top level)."""
     if key in meta:
         v = meta[key]
         return v.item() if getattr(v, "ndim", 1) == 0 else v
     seg = report.get("segmentation")
-    return seg.get(key) if isinstance(seg, dict) else None
+    if isinstance(seg, dict) and seg.get(key) is not None:
+        return seg[key]
+    return report.get(key)
 
 
 def _read_mesh(report: dict, folder: Path) -> tuple[np.ndarray, np.ndarray] | None:
@@ -256,6 +258,8 @@ def load_result_set(folder: Path) -> ResultSet:
     joint = str(_seg_value(report, meta, "joint") or "butt")
     p2 = _seg_value(report, meta, "plane2")
     plane2 = np.asarray(p2, np.float64).reshape(4) if p2 is not None and np.asarray(p2).size == 4 else None
+    if plane2 is not None and not np.all(np.isfinite(plane2)):
+        plane2 = None  # saved as NaN for butt joints
     coarse = read_path_csv(folder / "coarse_path.csv", source="coarse")
     fine = read_path_csv(folder / "fine_path.csv", source="fine") if (folder / "fine_path.csv").is_file() else None
     truth = None
