@@ -419,13 +419,11 @@ def run_batch(
                                      reason=f"{type(exc).__name__}: {exc}")
                 outcomes[i] = res
                 pf = progress_dir / f"{res.name}.json"
-                if res.status == "ok":
-                    done_stages[res.name] = set(res.timings_s)
-                else:  # the steps a failed set got through still count
-                    try:
-                        done_stages[res.name] = set(json.loads(pf.read_text()).get("stages", []))
-                    except (OSError, json.JSONDecodeError):
-                        done_stages[res.name] = set()
+                try:  # the steps the worker reported (a failed set's still count)
+                    reported = set(json.loads(pf.read_text()).get("stages", []))
+                except (OSError, json.JSONDecodeError):
+                    reported = set()
+                done_stages[res.name] = reported | (set(res.timings_s) if res.status == "ok" else set())
                 pf.unlink(missing_ok=True)
                 if res.status == "failed":
                     log.warning("%s failed: %s", res.name, res.reason)
@@ -495,26 +493,44 @@ def write_summary(summary: BatchSummary, out: Path) -> None:
 
 
 def summary_table(summary: BatchSummary):  # noqa: ANN201 - rich.table.Table, imported lazily
-    """A rich table of the batch: status, coarse and fine accuracy, stage times per set."""
+    """A rich table of the batch: status, accuracy against the truth and times per set; failures in the caption."""
     from rich.table import Table
 
+    has_fine = any(isinstance(o.accuracy.get("fine"), dict) for o in summary.sets)
     t = Table(title=f"batch: {len(summary.sets)} sets, {summary.n_ok} ok, {summary.n_skipped} skipped, "
-                    f"{summary.n_failed} failed, {summary.wall_s:.1f} s", title_justify="left")
-    for col, just in (("set", "left"), ("status", "left"), ("coarse RMSE x/y/z mm", "right"),
-                      ("coarse max x/y/z mm", "right"), ("fine RMSE x/y/z mm", "right"),
-                      ("stage times s / reason", "left"), ("wall s", "right")):
-        t.add_column(col, justify=just)  # type: ignore[arg-type]
+                    f"{summary.n_failed} failed, {summary.wall_s:.1f} s (errors vs truth in mm; cover = "
+                    "share of the truth seam within 1 mm; times in s, the coarse stage in ms)", title_justify="left", caption_justify="left")
+    t.add_column("set", overflow="fold")
+    t.add_column("status", no_wrap=True)
+    t.add_column("RMSE x y z", justify="right", no_wrap=True)
+    t.add_column("max", justify="right", no_wrap=True)
+    t.add_column("cover", justify="right", no_wrap=True)
+    if has_fine:
+        t.add_column("fine RMSE x y z", justify="right", no_wrap=True)
+    for col in ("decode", "coarse", "total", "wall"):
+        t.add_column(col, justify="right")
 
-    def trip(o: SetOutcome, which: str, key: str) -> str:
-        v = [_acc(o, which, key, a) for a in range(3)]
-        return "-" if any(x is None for x in v) else " / ".join(f"{x:.3f}" for x in v)
+    def num(v: object, fmt: str, scale: float = 1.0) -> str:
+        return format(float(v) * scale, fmt) if isinstance(v, (int, float)) else "-"
 
+    def trip(o: SetOutcome, which: str) -> str:
+        v = [_acc(o, which, "rmse_mm", a) for a in range(3)]
+        return "-" if any(x is None for x in v) else " ".join(f"{x:.3f}" for x in v)
+
+    reasons = []
     for o in summary.sets:
         status = {"ok": "[green]ok[/]", "skipped": "[cyan]skipped[/]", "failed": "[red]failed[/]"}[o.status]
+        mx = [_acc(o, "coarse", "max_mm", a) for a in range(3)]
+        row = [o.name, status, trip(o, "coarse"), "-" if None in mx else f"{max(mx):.3f}",  # type: ignore[type-var]
+               num(_acc(o, "coarse", "completeness"), ".1%")]
+        if has_fine:
+            row.append(trip(o, "fine"))
+        tm = o.timings_s
+        row += [num(tm.get("decode"), ".2f"), num(tm.get("coarse"), ".0f", 1000.0), num(tm.get("total"), ".2f"),
+                f"{o.wall_s:.1f}" if o.status != "skipped" else "-"]
+        t.add_row(*row)
         if o.status == "failed":
-            t.add_row(o.name, status, "-", "-", "-", f"[red]{o.reason}[/]", f"{o.wall_s:.1f}")
-            continue
-        stages = " ".join(f"{k} {v:.2f}" for k, v in o.timings_s.items() if isinstance(v, (int, float)))
-        t.add_row(o.name, status, trip(o, "coarse", "rmse_mm"), trip(o, "coarse", "max_mm"),
-                  trip(o, "fine", "rmse_mm"), stages, f"{o.wall_s:.1f}")
+            reasons.append(f"[red]{o.name}[/]: {o.reason}")
+    if reasons:
+        t.caption = "\n".join(reasons)
     return t

@@ -129,6 +129,17 @@ def _serve_viewer(results_dir: Path, *, host: str, port: int, max_points: int) -
         viewer.stop()
 
 
+def _run_batch_cmd(capture_dirs: list[Path], out: Path, cfg: PipelineConfig, *, jobs: int, force: bool) -> None:
+    """``run`` with several sets or ``--jobs``: globallocal.batch, summary table, exit 2 if a set failed."""
+    from globallocal.batch import run_batch, summary_table
+
+    summary = _run_guarded(run_batch, capture_dirs, out=out, config=cfg, jobs=jobs, force=force)
+    console.print(summary_table(summary))
+    console.print(f"summary: {out / 'summary.json'}, {out / 'summary.csv'}; view: globallocal view {out}")
+    if summary.n_failed:
+        raise typer.Exit(2)
+
+
 @app.command(
     help=(
         "Inspect results in the browser: cloud, seam paths, torch poses, sliders, job export.\n\n"
@@ -444,8 +455,14 @@ def run(
     out: Annotated[Path, typer.Option("--out", "-o", help="Results folder (a sub-folder per set if several).")],
     config: Annotated[Path | None, typer.Option("--config", help="Pipeline config JSON.")] = None,
     force: Annotated[bool, typer.Option("--force", help="Replace existing results.")] = False,
+    jobs: Annotated[
+        int | None, typer.Option("--jobs", "-j", help="Worker processes; batch mode with a summary (docs/batch.md).")
+    ] = None,
 ) -> None:
     cfg = _run_guarded(_load_config, config)
+    if len(capture_dirs) > 1 or jobs is not None:
+        _run_batch_cmd(list(capture_dirs), out, cfg, jobs=1 if jobs is None else jobs, force=force)
+        return
     failed = 0
     for capture_dir, out_dir in _result_targets(list(capture_dirs), out):
         status, msg = _run_one(capture_dir, out_dir, cfg, force=force)

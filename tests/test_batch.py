@@ -5,6 +5,9 @@ from __future__ import annotations
 import csv
 import json
 import os
+import shutil
+import subprocess
+import sys
 import time
 import uuid
 from concurrent.futures import ThreadPoolExecutor
@@ -153,3 +156,19 @@ def test_real_pipeline_in_a_worker_process(sample_results):
     again = run_batch([sample_results.parent / "captures" / "zigzag"], out=sample_results, jobs=2, show_progress=False)
     assert [s.status for s in again.sets] == ["skipped"]
     assert again.sets[0].accuracy["coarse"]["rmse_mm"] == report["accuracy"]["coarse"]["rmse_mm"]
+
+
+def test_run_command_batch_mode(sample_results, tmp_path):
+    out = tmp_path / "results"
+    shutil.copytree(sample_results, out)
+    bad = _captures(tmp_path / "caps", 1)[0]  # not a capture set: fails at load
+    res = subprocess.run(
+        [sys.executable, "-m", "globallocal.cli", "run", str(sample_results.parent / "captures" / "zigzag"), str(bad),
+         "--out", str(out), "--jobs", "2"],
+        capture_output=True, text=True, cwd=Path(__file__).resolve().parents[1],
+    )
+    assert res.returncode == 2, res.stderr
+    assert "1 skipped, 1 failed" in res.stderr and "set0: ValueError" in res.stderr
+    data = json.loads((out / "summary.json").read_text())
+    assert [s["status"] for s in data["sets"]] == ["skipped", "failed"]
+    assert is_complete(out / "zigzag") and not (out / "set0").exists()
