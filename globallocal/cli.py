@@ -275,7 +275,7 @@ def plan_passes_cmd(
         cfg_file = config if config is not None else results_dir / "config.json"
         cfg = PipelineConfig.load(cfg_file) if cfg_file.is_file() or config is not None else PipelineConfig()
         plan, poses, jobs = passes_and_jobs(
-            read_path_csv(src), process=cfg.passes.process(), pose=cfg.pose.model_dump(),
+            read_path_csv(src), process=cfg.passes.process, pose=cfg.pose.model_dump(),
             export=cfg.export.model_dump(), results_dir=results_dir, formats=fmts,
         )
         table = Table(title=f"{len(plan.beads)} beads in {plan.n_layers} layers")

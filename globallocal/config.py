@@ -11,6 +11,8 @@ from pathlib import Path
 
 from pydantic import BaseModel, ConfigDict, Field, field_validator
 
+from pose.multipass import BeadProcess
+
 
 class _Section(BaseModel):
     model_config = ConfigDict(extra="forbid", frozen=True)
@@ -98,7 +100,7 @@ class SeamConfig(_Section):
     depth_ratio: float = Field(0.92, gt=0.0, lt=1.0)
     hmax_percentile: float = Field(99.0, gt=0.0, le=100.0, description="h_max per section = this percentile of d")
     window_mm: float = Field(10.0, gt=0.0, description="sliding window of the local h_max along the seam")
-    bin_mm: float = Field(0.5, gt=0.0, description="section length along the seam (one seam point each)")
+    bin_mm: float = Field(1.0, gt=0.0, description="section length along the seam (one seam point each)")
     lateral_gate_mm: float = Field(3.0, gt=0.0, description="groove points farther from the centre line are ignored")
     steep_angle_deg: float | None = Field(None, description="ignore points on faces steeper than this; None = off")
     order_cell_mm: float = Field(5.0, gt=0.0, description="voxel size of the groove skeleton (ordering)")
@@ -196,27 +198,11 @@ class ExportConfig(_Section):
 
 
 class PassesConfig(_Section):
-    """Multi-layer multi-pass planning (seed 004; pose.multipass.BeadProcess)."""
+    """Multi-layer multi-pass planning (seed 004): ``process`` holds the
+    :class:`pose.multipass.BeadProcess` parameters (wire, bead area, swing, cap, area law)."""
 
     enabled: bool = False
-    wire_diameter_mm: float = 1.2
-    wire_feed_mm_s: float = 120.0
-    bead_area_mm2: float = 28.0
-    backing_area_mm2: float = 22.0
-    swing_mm: float = 9.0
-    cap_thickness_mm: float = 2.0
-    cap_reinforcement_mm: float = 2.0
-    cap_overlap_mm: float = 1.5
-    area_slope: float = 0.2396
-    area_intercept: float = -24.5285
-    edge_tilt_deg: float = 20.0
-    min_bead_area_mm2: float = 4.0
-    max_speed_mm_s: float = 25.0
-
-    def process(self):  # noqa: ANN201 - pose.multipass.BeadProcess
-        from pose.multipass import BeadProcess
-
-        return BeadProcess(**self.model_dump(exclude={"enabled"}))
+    process: BeadProcess = BeadProcess()
 
 
 class PipelineConfig(_Section):
