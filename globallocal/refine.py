@@ -104,7 +104,7 @@ def refine_path(
                            end_search_step_mm=cfg.end_search_step_mm)
     t_plan = time.perf_counter() - t0
     jt = _joint_of(coarse, cfg, joint)
-    scfg = sensor.stripe_config(joint=jt)
+    scfg = sensor.stripe_config(joint=jt, search_below_mm=cfg.search_below_mm or None)
     meas: list[FrameMeasurement] = []
     masses: list[float] = []
     kinds: list[int] = []
@@ -177,6 +177,13 @@ def refine_path(
             for k in GROOVE_KEYS:
                 grooves[k][i] = g[k]
             normals[i] = nrm
+    # frames whose cross-section jumps against their neighbours' (spatter on a wall,
+    # a streak across the root gap) are not trusted
+    s_par = np.full(len(meas), np.nan)
+    if okm:
+        s_par[okm] = s_f
+    inconsistent = _inconsistent_frames(s_par, grooves, conf >= cfg.min_confidence, jt)
+    conf = np.where(inconsistent, 0.0, conf)
     s_range = (None if ends["start"] is None else ends["start"]["s_edge"],
                None if ends["end"] is None else ends["end"]["s_edge"])
     fine, finfo = fuse_seam_points(coarse, roots, conf, normals_base=normals, grooves=grooves, cfg=fcfg,
@@ -187,7 +194,7 @@ def refine_path(
     outl = set(finfo["rejected_outlier"])
     for i, m in enumerate(meas):
         if i in low:
-            reason = "no_point" if not m.ok else "low_confidence"
+            reason = "no_point" if not m.ok else ("inconsistent" if inconsistent[i] else "low_confidence")
         elif i in outl:
             reason = "outlier"
         else:
@@ -202,6 +209,7 @@ def refine_path(
         "frames_used": int(finfo["accepted"].sum()),
         "frames_rejected_low_confidence": len(low),
         "frames_rejected_outlier": len(outl),
+        "frames_rejected_inconsistent": int(inconsistent.sum()),
         "rejected_frames": rejected,
         "stripe_ms": [round(x, 3) for x in stripe_ms],
         "stripe_ms_median": float(np.median(stripe_ms)),
@@ -228,6 +236,37 @@ def refine_path(
     log.info("fine path: %d/%d frames used, stripe %.2f ms median, %.2f s total", stats["frames_used"],
              len(meas), stats["stripe_ms_median"], stats["timings_s"]["rescan"])
     return fine, stats
+
+
+#: Largest jump of a frame's groove geometry against the median of its neighbours.
+GROOVE_TOLERANCE = {"gap_mm": 0.15, "angle_deg": 1.5, "depth_mm": 0.25, "misalignment_mm": 0.2}
+
+
+def _inconsistent_frames(s: np.ndarray, grooves: dict, usable: np.ndarray, joint: str, k: int = 4) -> np.ndarray:
+    """(N,) bool: frames whose groove values differ from the median of their k nearest
+    usable neighbours on each side by more than :data:`GROOVE_TOLERANCE`.
+
+    Butt joints use depth, misalignment and gap (unchanged where the laser plane
+    crosses the groove obliquely, e.g. at zig-zag corners); fillets the angle.
+    """
+    n = len(s)
+    out = np.zeros(n, bool)
+    idx = np.flatnonzero(usable & np.isfinite(s))
+    if len(idx) < 5:
+        return out
+    idx = idx[np.argsort(s[idx])]
+    keys = ["angle_deg"] if joint == "fillet" else ["depth_mm", "misalignment_mm", "gap_mm"]
+    for j, i in enumerate(idx):
+        nb = np.r_[idx[max(0, j - k):j], idx[j + 1:j + 1 + k]]
+        for key in keys:
+            v = grooves[key]
+            if not np.isfinite(v[i]):
+                continue
+            ref = v[nb][np.isfinite(v[nb])]
+            if len(ref) >= 3 and abs(v[i] - np.median(ref)) > GROOVE_TOLERANCE[key]:
+                out[i] = True
+                break
+    return out
 
 
 def _end_estimate(meas: list[FrameMeasurement], masses: list[float], kinds: list[int], side: str,

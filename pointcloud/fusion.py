@@ -167,68 +167,97 @@ def _smooth_fit(s: np.ndarray, P: np.ndarray, w: np.ndarray, lam: float):
 
 
 def _robust_reject(s: np.ndarray, P: np.ndarray, cfg: FusionConfig) -> np.ndarray:
-    """Pre-pass: points far from a local linear fit of their neighbours (+-3)."""
+    """Gross outliers: points far from straight fits of BOTH their left and right neighbours.
+
+    Each point is compared with the line through its 3 preceding and the line
+    through its 3 following points (extrapolated to its parameter); at a corner a
+    good point agrees with one side, an outlier with neither.
+    """
     n = len(s)
     keep = np.ones(n, bool)
-    if n < 7:
+    if n < 5:
         return keep
-    res = np.zeros(n)
+    res = np.full(n, np.inf)
     for i in range(n):
-        lo, hi = max(0, i - 3), min(n, i + 4)
-        idx = np.r_[lo:i, i + 1:hi]
-        if len(idx) < 3:
-            continue
-        A = np.stack([np.ones(len(idx)), s[idx] - s[i]], axis=1)
-        coef, *_ = np.linalg.lstsq(A, P[idx], rcond=None)
-        # residual of the point and median residual of the neighbours
-        pred = coef[0]
-        res[i] = np.linalg.norm(P[i] - pred)
-    thr = max(cfg.outlier_mm, cfg.outlier_sigmas * 1.4826 * float(np.median(res)))
-    keep = res <= 2.0 * thr
-    return keep
+        best = np.inf
+        for idx in (np.arange(max(0, i - 3), i), np.arange(i + 1, min(n, i + 4))):
+            if len(idx) < 2:
+                continue
+            A = np.stack([np.ones(len(idx)), s[idx] - s[i]], axis=1)
+            coef, *_ = np.linalg.lstsq(A, P[idx], rcond=None)
+            best = min(best, float(np.linalg.norm(P[i] - coef[0])))
+        res[i] = best
+    fin = res[np.isfinite(res)]
+    if len(fin) == 0:
+        return keep
+    thr = max(cfg.outlier_mm, cfg.outlier_sigmas * 1.4826 * float(np.median(fin)))
+    return ~(res > thr)
 
 
-def _detect_corners(s: np.ndarray, P: np.ndarray, cfg: FusionConfig, hints: np.ndarray) -> list[float]:
-    """Corner parameters (arc length ``s``) from turning angles of the point sequence."""
+def _detect_corners(s: np.ndarray, P: np.ndarray, cfg: FusionConfig, hints: np.ndarray) -> list:
+    """Corners as ``(s_corner, point)`` from turning angles of the point sequence.
+
+    Candidate regions have a turning angle (over chords of about 3 mm, or the
+    neighbouring points where frames are missing) above half the corner angle;
+    in each region the split between two consecutive points whose two straight
+    fits (``corner_window_mm`` on each side) leave the smallest residual is the
+    corner, placed at the closest approach of the two lines. A corner needs a
+    turn of ``corner_angle_deg`` (half of it next to a corner hint of the coarse
+    path).
+    """
     n = len(s)
     if n < 7:
         return []
     h = float(np.median(np.diff(s)))
     k = max(2, int(round(3.0 / max(h, 1e-6))))
     ang = np.zeros(n)
-    for i in range(k, n - k):
-        a = P[i] - P[i - k]
-        b = P[i + k] - P[i]
+    for i in range(1, n - 1):
+        a = P[i] - P[max(0, i - k)]
+        b = P[min(n - 1, i + k)] - P[i]
         ca = a @ b / max(np.linalg.norm(a) * np.linalg.norm(b), 1e-12)
         ang[i] = math.degrees(math.acos(float(np.clip(ca, -1.0, 1.0))))
-    # the turn spreads over +-k points: need the sum of a neighbourhood above threshold
     cand = np.flatnonzero(ang >= 0.5 * cfg.corner_angle_deg)
-    corners: list[float] = []
     if len(cand) == 0:
-        return corners
-    groups = np.split(cand, np.flatnonzero(np.diff(cand) > 1) + 1)
-    for g in groups:
-        if ang[g].max() < 0.5 * cfg.corner_angle_deg:
+        return []
+    W = cfg.corner_window_mm
+    corners: list = []
+    for g in np.split(cand, np.flatnonzero(np.diff(cand) > 1) + 1):
+        best = None
+        for j in range(max(0, int(g.min()) - 2), min(n - 1, int(g.max()) + 2)):
+            # windows of corner_window_mm, widened to 3 points (up to twice as far)
+            left = np.flatnonzero((s >= s[j] - W) & (np.arange(n) <= j))
+            if len(left) < 3:
+                left = np.flatnonzero((s >= s[j] - 2 * W) & (np.arange(n) <= j))[-3:]
+            right = np.flatnonzero((s <= s[j + 1] + W) & (np.arange(n) >= j + 1))
+            if len(right) < 3:
+                right = np.flatnonzero((s <= s[j + 1] + 2 * W) & (np.arange(n) >= j + 1))[:3]
+            if len(left) < 3 or len(right) < 3:
+                continue
+            c1, d1 = _line_fit(P[left])
+            c2, d2 = _line_fit(P[right])
+            turn_j = math.degrees(math.acos(float(np.clip(d1 @ d2, -1.0, 1.0))))
+            if turn_j < 0.5 * cfg.corner_angle_deg:
+                continue  # both windows on the same straight piece
+            r1 = P[left] - c1 - np.outer((P[left] - c1) @ d1, d1)
+            r2 = P[right] - c2 - np.outer((P[right] - c2) @ d2, d2)
+            cost = float((r1**2).sum() + (r2**2).sum()) / (len(left) + len(right))
+            if best is None or cost < best[0]:
+                best = (cost, j, c1, d1, c2, d2)
+        if best is None:
             continue
-        i = int(g[np.argmax(ang[g])])
-        # refine: straight fits of corner_window_mm on each side
-        left = (s >= s[i] - cfg.corner_window_mm) & (s < s[i] - 0.5 * h)
-        right = (s > s[i] + 0.5 * h) & (s <= s[i] + cfg.corner_window_mm)
-        if left.sum() < 3 or right.sum() < 3:
-            continue
-        c1, d1 = _line_fit(P[left])
-        c2, d2 = _line_fit(P[right])
+        _, j, c1, d1, c2, d2 = best
         turn = math.degrees(math.acos(float(np.clip(d1 @ d2, -1.0, 1.0))))
-        near_hint = len(hints) and np.min(np.abs(hints - s[i])) < 6.0
+        near_hint = len(hints) > 0 and float(np.min(np.abs(hints - 0.5 * (s[j] + s[j + 1])))) < 6.0
         if turn < cfg.corner_angle_deg and not (near_hint and turn >= 0.5 * cfg.corner_angle_deg):
             continue
         X = _closest_between_lines(c1, d1, c2, d2)
-        # parameter of the corner: the last left point's plus the distance along the left fit
-        dl = (X - c1) @ d1
-        dl_last = (P[left][-1] - c1) @ d1
-        sc = float(s[left][-1] + max(0.0, dl - dl_last))
-        corners.append((sc, X))  # type: ignore[arg-type]
-    return corners  # type: ignore[return-value]
+        # the corner's parameter: the last left point's plus the distance along the left line
+        sc = float(s[j] + max(0.0, (X - P[j]) @ d1))
+        sc = min(max(sc, s[j] + 1e-3), s[j + 1] - 1e-3)
+        if corners and sc - corners[-1][0] < 2.0 * h:
+            continue
+        corners.append((sc, X))
+    return corners
 
 
 # ---------------------------------------------------------- groove geometry
@@ -415,16 +444,11 @@ def fuse_seam_points(
     P = R[order]
     hints = np.asarray(coarse.arc_length_mm)[np.asarray(coarse.corner_indices, dtype=np.int64)] \
         if len(coarse.corner_indices) else np.zeros(0)
-    corners = _detect_corners(s, P, cfg, hints)
-    # gross outliers against local straight fits, inside each corner-free piece
-    cut_s = np.array([c[0] for c in corners])
-    piece_id = np.searchsorted(cut_s, s)
-    pre = np.ones(len(s), bool)
-    for pid in np.unique(piece_id):
-        sel = np.flatnonzero(piece_id == pid)
-        pre[sel] = _robust_reject(s[sel], P[sel], cfg)
+    # gross outliers first (corner tolerant), then corners on the clean points
+    pre = _robust_reject(s, P, cfg)
     outl = list(order[~pre])
     order, s, P = order[pre], s[pre], P[pre]
+    corners = _detect_corners(s, P, cfg, hints)
     h = float(np.mean(np.diff(s))) if len(s) > 1 else 1.0
     lam = cfg.smoothing if cfg.smoothing is not None else paper_smoothing(h)
     # pieces between corners; the corner point joins both

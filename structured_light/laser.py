@@ -181,15 +181,29 @@ class LaserSensor:
         s = self.sheet_sigma_mm * math.cos(a) * f / self.standoff_mm
         return float(math.hypot(s, camera_blur_px))
 
-    def stripe_config(self, **changes: object) -> StripeConfig:
-        """Stripe-processing parameters matched to this sensor."""
+    def stripe_config(self, *, search_below_mm: float | None = None, **changes: object) -> StripeConfig:
+        """Stripe-processing parameters matched to this sensor.
+
+        Args:
+            search_below_mm: If given, image rows showing the light plane more than
+                this far below the nominal point (along the laser's central ray)
+                are not searched (``StripeConfig.max_row_px``): in a planned
+                rescan the seam sits at the nominal point.
+            changes: Other :class:`StripeConfig` fields.
+        """
         sig = self.expected_stripe_sigma_px(0.7)
-        base = StripeConfig(
-            stripe_sigma_px=sig,
-            min_segment_px=max(12.0, 4.0 * sig),
-            rho_step_px=max(2.0, sig),
-        )
-        return replace(base, **changes) if changes else base
+        kw: dict = {"stripe_sigma_px": sig, "min_segment_px": max(12.0, 4.0 * sig), "rho_step_px": max(2.0, sig)}
+        if search_below_mm is not None:
+            kw["max_row_px"] = self.row_below_nominal(search_below_mm)
+        kw.update(changes)
+        return StripeConfig(**kw)
+
+    def row_below_nominal(self, depth_mm: float) -> float:
+        """Image row (px) of the light-plane point ``depth_mm`` below the nominal point."""
+        T = self.emitter_pose()
+        p = self.nominal_point_cam + T[:3, 2] * float(depth_mm)
+        K = self.camera.K
+        return float(K[1, 1] * p[1] / p[2] + K[1, 2])
 
     # ------------------------------------------------------ triangulation
     def triangulate_undistorted(self, pixels: np.ndarray) -> np.ndarray:

@@ -9,10 +9,11 @@ full 2592x2048 frame costs a few milliseconds:
    ``B_v = sum_u I(u, v)`` (eq. 6) gives ``v_c``, the column projection the
    stripe's column extent, the per-column maximum a coarse stripe trace.
 2. **ROI.** Columns where the trace exists and rows ``[min trace - m, max trace + m]``
-   (eq. 7-8 with ``m`` = ``roi_margin_px``, 30 px in the paper; the paper's
-   stripe is nearly straight so its ROI is ``[v_c - 30, v_c + 30]``, a V-groove
-   seen at a triangulation angle bends the stripe, hence the min/max).
-   Everything below runs inside the ROI only.
+   (eq. 7-8; the paper's stripe is nearly straight so its ROI is
+   ``[v_c - 30, v_c + 30]``; a V-groove seen at a triangulation angle bends the
+   stripe, hence the min/max, and ``m`` is the band half-height that the
+   stripe's width and slope need, plus ``roi_margin_px``). Everything below
+   runs inside the ROI only.
 3. **Filtering and centre line.** A 3x3 median filter of the ROI (full
    resolution), a band of rows following the trace, Otsu's threshold and a 3x3
    morphological opening (against small reflections and spatter), then the grey
@@ -75,8 +76,12 @@ class StripeConfig:
             direction, px (sets the band, windows, trims and width checks).
         decimation: Stride of the decimated search frame; 0 = automatic (about
             650 columns).
+        column_step: Centre points on every n-th column; 0 = automatic (2 for
+            frames 1600 px wide or more, else 1).
         median_ksize: Median filter aperture (3 in seeds 000 and 002).
-        roi_margin_px: Margin of the ROI around the stripe trace (eq. 8: 30 px).
+        roi_margin_px: Margin of the ROI beyond the band the stripe can occupy
+            (eq. 8 uses a fixed +-30 rows around a straight stripe; here the
+            band half-height follows the stripe width and slope).
         min_peak_dn: Minimum stripe peak above the local background, 8-bit DN
             (16-bit images: times 257).
         theta_range_deg: Hough normal-angle range ``[min, max]`` in degrees
@@ -99,6 +104,10 @@ class StripeConfig:
             groove edges (mm with a triangulator, else px).
         symmetry_k: Seed 004 eq. 3 ``k``: largest lateral offset of the root from
             the edges' midpoint (mm with a triangulator, else px).
+        max_row_px: Rows at or below this (px, full frame) are not searched for
+            the stripe (the stripe cannot lie deeper than the planned seam point
+            plus a margin; spatter and arc light there are ignored). None = the
+            whole frame.
         glare_dn: Grey level (8-bit) above which a wide blob counts as glare.
         glare_width_factor: A bright blob must be wider than this many stripe
             widths (FWHM) to count as glare.
@@ -107,8 +116,9 @@ class StripeConfig:
 
     stripe_sigma_px: float = 3.0
     decimation: int = 0
+    column_step: int = 0
     median_ksize: int = 3
-    roi_margin_px: int = 30
+    roi_margin_px: int = 3
     min_peak_dn: float = 18.0
     theta_range_deg: tuple[float, float] = (30.0, 150.0)
     theta_step_deg: float = 1.5
@@ -123,6 +133,7 @@ class StripeConfig:
     joint: str = "auto"
     symmetry_t: float = 3.0
     symmetry_k: float = 0.6
+    max_row_px: float | None = None
     glare_dn: float = 235.0
     glare_width_factor: float = 3.0
     expected_fit_px: float = 0.5
@@ -135,8 +146,9 @@ def check_stripe_config(cfg: StripeConfig) -> StripeConfig:
     """Raise ``ValueError`` naming the field for unusable stripe parameters."""
     if not (cfg.stripe_sigma_px > 0.2):
         raise ValueError(f"stripe_sigma_px must be > 0.2 px, got {cfg.stripe_sigma_px}")
-    if cfg.decimation < 0:
-        raise ValueError(f"decimation must be >= 0 (0 = automatic), got {cfg.decimation}")
+    if cfg.decimation < 0 or cfg.column_step < 0:
+        raise ValueError(f"decimation and column_step must be >= 0 (0 = automatic), got {cfg.decimation}, "
+                         f"{cfg.column_step}")
     if cfg.median_ksize not in (1, 3, 5):
         raise ValueError(f"median_ksize must be 1, 3 or 5, got {cfg.median_ksize}")
     lo, hi = cfg.theta_range_deg
@@ -282,21 +294,6 @@ def _decimation(cfg: StripeConfig, width: int) -> int:
     return int(max(1, min(s, math.floor(fwhm / 1.2))))
 
 
-def _first_last_max(a: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Per column (axis 0) maximum and the centre row of its (possibly saturated) run.
-
-    ``ndarray.argmax(axis=0)`` is slow on C-ordered images; equality with the
-    column maximum plus two fast max-reductions is not.
-    """
-    mx = a.max(axis=0)
-    hit = a == mx[None, :]
-    n = a.shape[0]
-    rows = np.arange(n, dtype=np.int16 if n < 32000 else np.int32)[:, None]
-    last = (hit * rows).max(axis=0)
-    first = n - 1 - (hit * rows[::-1]).max(axis=0)
-    return mx, 0.5 * (first.astype(np.float64) + last)
-
-
 def _centre_line(img: np.ndarray, cfg: StripeConfig) -> _Centres | str:
     H, W = img.shape
     scale = 257.0 if img.dtype == np.uint16 else 1.0
@@ -310,28 +307,38 @@ def _centre_line(img: np.ndarray, cfg: StripeConfig) -> _Centres | str:
     if cfg.median_ksize > 1:
         dec = cv2.medianBlur(dec, cfg.median_ksize)
     Hd, Wd = dec.shape
-    bg = float(np.median(dec[:: max(1, Hd // 64), :: max(1, Wd // 64)]))
-    # glare: bright blobs much wider than the stripe (eroding with a disc wider
-    # than the stripe removes the stripe and keeps the blobs)
-    fwhm_d = 2.355 * cfg.stripe_sigma_px / s
-    ke = int(max(3, math.ceil(cfg.glare_width_factor * fwhm_d)) | 1)
-    bright = (dec >= cfg.glare_dn * scale).view(np.uint8)
+    colmax = dec.max(axis=0)
+    work = dec
     glare_mask = None
-    if bright.any():
+    if float(colmax.max()) >= cfg.glare_dn * scale:
+        # glare: bright blobs much wider than the stripe (eroding with a disc wider
+        # than the stripe removes the stripe and keeps the blobs)
+        fwhm_d = 2.355 * cfg.stripe_sigma_px / s
+        ke = int(max(3, math.ceil(cfg.glare_width_factor * fwhm_d)) | 1)
+        bright = (dec >= cfg.glare_dn * scale).view(np.uint8)
         kern = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (ke, ke))
         core = cv2.erode(bright, kern)
         if core.any():
             glare_mask = cv2.dilate(core, kern, iterations=2).astype(bool)
-    work = dec
-    if glare_mask is not None:
-        work = dec.copy()
-        work[glare_mask] = 0
+            work = dec.copy()
+            work[glare_mask] = 0
+    # smooth background (arc glow, fume haze, ambient) removed by a vertical white
+    # top-hat taller than the stripe: the trace must follow the thin bright line
+    kt = int(max(5, math.ceil(4.0 * 2.355 * cfg.stripe_sigma_px / s)) | 1)
+    work = cv2.morphologyEx(work, cv2.MORPH_TOPHAT, np.ones((kt, 1), np.uint8))
+    if cfg.max_row_px is not None:
+        r_lim = int(max(1, min(Hd, math.ceil(cfg.max_row_px / s))))
+        if r_lim < Hd:
+            work[r_lim:] = 0
+    colmax = work.max(axis=0)
     # eq. 6: row projection of grey values; v_c the row of the largest sum (eq. 8)
     B_v = cv2.reduce(work, 1, cv2.REDUCE_SUM, dtype=cv2.CV_32S).ravel()
     v_c = int(np.argmax(B_v)) * s
-    colmax, colarg = _first_last_max(work)
-    valid = colmax.astype(np.float64) >= bg + cfg.min_peak_dn * scale
-    info = {"decimation": s, "v_c": v_c, "background_dn": bg / scale}
+    # coarse trace: the (last) row of each column's maximum
+    rows_d = np.arange(Hd, dtype=np.int16 if Hd < 32000 else np.int32)[:, None]
+    colarg = ((work == colmax[None, :]) * rows_d).max(axis=0).astype(np.float64)
+    valid = colmax.astype(np.float64) >= cfg.min_peak_dn * scale
+    info = {"decimation": s, "v_c": v_c}
     if valid.sum() < max(3, cfg.min_segment_px / s):
         return "no_stripe"
     tr = colarg * s
@@ -347,11 +354,20 @@ def _centre_line(img: np.ndarray, cfg: StripeConfig) -> _Centres | str:
     jd = np.flatnonzero(valid)
     if len(jd) < 3:
         return "no_stripe"
-    # full-resolution trace: interpolate inside runs, nearest sample at jumps
-    R = int(math.ceil(3.0 * cfg.stripe_sigma_px * math.sqrt(1.0 + cfg.max_slope**2) + s + 2))
+    # band half-height: the stripe's extent in a column at the steepest trace
+    # slope (<= max_slope) plus the decimated trace's uncertainty
+    kmax = 0.0
+    if len(jd) > 2:
+        sl = np.abs(np.diff(tr[jd])) / (np.diff(jd) * s)
+        sl = sl[np.diff(jd) == 1]
+        if len(sl):
+            q = min(len(sl) - 1, int(0.98 * len(sl)))
+            kmax = float(min(cfg.max_slope, np.partition(sl, q)[q]))
+    R = int(math.ceil(3.0 * cfg.stripe_sigma_px * math.sqrt(1.0 + kmax**2) + 1.5 * s + 2))
     u_lo = max(0, jd[0] * s - s)
     u_hi = min(W, jd[-1] * s + s + 1)
-    u = np.arange(u_lo, u_hi)
+    cstep = cfg.column_step or (2 if W >= 1600 else 1)
+    u = np.arange(u_lo, u_hi, cstep)
     j0 = np.minimum(u // s, Wd - 1)
     j1 = np.minimum(j0 + 1, Wd - 1)
     frac = (u - j0 * s) / s
@@ -369,7 +385,9 @@ def _centre_line(img: np.ndarray, cfg: StripeConfig) -> _Centres | str:
         if gcols.any():
             grow = np.flatnonzero(glare_mask[:, gu[gcols]].any(axis=1)) * s
             glare_on_stripe = bool(grow.min() <= vt.max() + 2 * R and grow.max() >= vt.min() - 2 * R)
-    # eq. 7-8 ROI; the full-resolution median filter runs inside it only
+    # eq. 7-8 ROI: the paper takes +-30 rows around a straight stripe; here the
+    # rows the band can reach (trace +- R) plus roi_margin_px, and the trace's
+    # columns. The full-resolution median filter runs inside it only.
     m = int(cfg.roi_margin_px)
     v0 = int(max(0, math.floor(vt.min()) - R - m))
     v1 = int(min(H, math.ceil(vt.max()) + R + m + 1))
@@ -396,15 +414,16 @@ def _centre_line(img: np.ndarray, cfg: StripeConfig) -> _Centres | str:
     thr_col = np.minimum(np.float32(thr_full), 0.5 * (bgc + colpk))
     mask = (bf > thr_col).view(np.uint8)
     mask = cv2.morphologyEx(mask, cv2.MORPH_OPEN, cv2.getStructuringElement(cv2.MORPH_RECT, (3, 3)))
-    d = int(math.ceil(1.5 * cfg.stripe_sigma_px * math.sqrt(1.0 + cfg.max_slope**2)))
+    d = int(math.ceil(1.5 * cfg.stripe_sigma_px * math.sqrt(1.0 + kmax**2)))
     mask = cv2.dilate(mask, np.ones((2 * d + 1, 1), np.uint8))
     bf -= bgc
     np.maximum(bf, 0.0, out=bf)
     bf *= mask
-    peak, c0 = _first_last_max(bf)
+    peak = bf.max(axis=0)
+    c0 = ((bf == peak[None, :]) * np.arange(nb, dtype=np.int16)[:, None]).max(axis=0)
     col_ok = peak >= cfg.min_peak_dn * scale
     # eq. 9 grey gravity centre in a window of +-(3 sigma + 1) around the peak
-    slope = np.minimum(np.abs(np.gradient(vt)) if len(vt) > 1 else np.zeros(1), cfg.max_slope)
+    slope = np.minimum(np.abs(np.gradient(vt)) / cstep if len(vt) > 1 else np.zeros(1), cfg.max_slope)
     sig_exp = cfg.stripe_sigma_px * np.sqrt(1.0 + slope**2)
     hw = (np.ceil(3.0 * sig_exp) + 1).astype(np.int16)
     r16 = np.arange(nb, dtype=np.int16)[:, None]
@@ -424,7 +443,7 @@ def _centre_line(img: np.ndarray, cfg: StripeConfig) -> _Centres | str:
     good = col_ok & width_ok & inside & (mass > 0)
     ci = np.clip(np.rint(centre).astype(np.int64), 0, nb - 1)
     sat = band[ci, np.arange(len(u))] >= vmax_dn
-    info.update(otsu=thr_full, band_rows=nb, columns=int(len(u)))
+    info.update(otsu=thr_full, band_rows=nb, columns=int(len(u)), column_step=cstep)
     return _Centres(
         u=u[good].astype(np.float64),
         v=(top[good] + v0 + centre[good].astype(np.float64)),
@@ -505,13 +524,17 @@ def _extract_segments(u: np.ndarray, v: np.ndarray, cfg: StripeConfig) -> list[S
             continue
         # iterate LS (eq. 11) and inlier reassignment among the remaining points;
         # grow from the longest contiguous run so crossing lines do not mix
+        uu_, vv_ = u[idx], v[idx]
         for _it in range(4):
             k, b = _ls_line(u[inl], v[inl])
-            res = np.abs(_perp(u[idx], v[idx], k, b))
+            res = np.abs(_perp(uu_, vv_, k, b))
             cand = idx[res <= tol]
             if len(cand) < min_pts:
                 break
+            same = len(cand) == len(inl)
             inl = cand
+            if same:
+                break
         used = False
         for run in _runs(u[inl], max_gap):
             ri_ = inl[run]
@@ -528,6 +551,22 @@ def _extract_segments(u: np.ndarray, v: np.ndarray, cfg: StripeConfig) -> list[S
             keep = np.abs(res2) <= max(3.0 * s2, 0.3)
             if keep.sum() >= min_pts and not keep.all():
                 fit = fit[keep]
+                k2, b2 = _ls_line(u[fit], v[fit])
+                res2 = _perp(u[fit], v[fit], k2, b2)
+            # end drift: a systematic residual at either end (spatter across the
+            # stripe, a rounded vertex) is trimmed off and the line refitted
+            for _ in range(2):
+                n_e = max(5, len(fit) // 7)
+                if len(fit) < 3 * n_e:
+                    break
+                sd = float(np.sqrt(np.mean(res2**2)))
+                lim = max(0.08, 4.0 * sd / math.sqrt(n_e))
+                head, tail = float(np.mean(res2[:n_e])), float(np.mean(res2[-n_e:]))
+                cut_h, cut_t = abs(head) > lim, abs(tail) > lim
+                if not (cut_h or cut_t):
+                    break
+                lo, hi = (n_e if cut_h else 0), (len(fit) - n_e if cut_t else len(fit))
+                fit = fit[lo:hi]
                 k2, b2 = _ls_line(u[fit], v[fit])
                 res2 = _perp(u[fit], v[fit], k2, b2)
             segs.append(StripeSegment(k=k2, b=b2, u0=float(ua), u1=float(ub), count=int(len(fit)),
@@ -570,22 +609,35 @@ def _wall_end_px(c: _Centres, sel: np.ndarray, seg: StripeSegment, toward_right:
                  vertex_u: float) -> np.ndarray:
     """Sub-pixel end of a wall at a root gap, undistorted px (NaN if not measurable).
 
-    The column-summed stripe intensity along the wall falls from its plateau to
-    zero over the end; the 50 % crossing is the geometric end.
+    The grey values summed across the stripe along the wall line (extended from
+    the wall's inner part to the walls' intersection) fall from their plateau to
+    the background where the wall ends; the first 50 % crossing that stays below
+    is the end. Columns whose profile is much thinner than the stripe (spatter)
+    do not count as wall. No drop before the intersection gives NaN.
     """
     uu, vv = c.u[sel], c.v[sel]
-    if len(uu) < 8:
+    if len(uu) < 6:
         return _NAN2.copy()
     order = np.argsort(uu)
     uu, vv = uu[order], vv[order]
-    n_loc = min(len(uu), max(8, int(6 * cfg.stripe_sigma_px)))
-    uloc = uu[-n_loc:] if toward_right else uu[:n_loc]
-    vloc = vv[-n_loc:] if toward_right else vv[:n_loc]
-    kd, bd = _ls_line(uloc, vloc)  # local line, distorted pixels
+    end = uu[-1] if toward_right else uu[0]
+    # local line (distorted pixels) from points clear of the end, whose centres the
+    # end itself biases
+    clear = 3.0 * cfg.stripe_sigma_px + 2.0 * cfg.inlier_tol_px
+    n_loc = max(8, int(10 * cfg.stripe_sigma_px))
+    if toward_right:
+        pick = np.flatnonzero(uu <= end - clear)[-n_loc:]
+    else:
+        pick = np.flatnonzero(uu >= end + clear)[:n_loc]
+    if len(pick) < 5:
+        return _NAN2.copy()
+    kd, bd = _ls_line(uu[pick], vv[pick])
     v0, v1, u0, u1 = c.roi
-    end = uloc[-1] if toward_right else uloc[0]
-    span = int(math.ceil(4 * cfg.stripe_sigma_px + 4))
-    cols = np.arange(int(end) - span, int(end) + span + 1)
+    back = int(math.ceil(3 * cfg.stripe_sigma_px + 4))
+    if toward_right:
+        cols = np.arange(int(end) - back, int(math.ceil(vertex_u)) + 3)
+    else:
+        cols = np.arange(int(math.floor(vertex_u)) - 2, int(end) + back + 1)[::-1]
     cols = cols[(cols >= u0) & (cols < u1)]
     if len(cols) < 4:
         return _NAN2.copy()
@@ -594,35 +646,39 @@ def _wall_end_px(c: _Centres, sel: np.ndarray, seg: StripeSegment, toward_right:
     rows = np.rint(vline)[None, :].astype(np.int64) + np.arange(-hw, hw + 1)[:, None]
     okr = (rows >= v0) & (rows < v1)
     vals = c.med[np.clip(rows - v0, 0, c.med.shape[0] - 1), (cols - u0)[None, :]].astype(np.float64)
-    vals = np.where(okr, vals, 0.0)
-    bgc = np.minimum(vals[:2].mean(axis=0), vals[-2:].mean(axis=0))
-    mass = np.maximum(vals - bgc[None, :], 0.0).sum(axis=0)
-    inner = (cols <= end - 2) if toward_right else (cols >= end + 2)
-    if inner.sum() < 2:
-        return _NAN2.copy()
+    vals = np.where(okr, vals, np.nan)
+    with np.errstate(all="ignore"):
+        bgc = np.fmin(np.nanmean(vals[:2], axis=0), np.nanmean(vals[-2:], axis=0))
+        wgt = np.nan_to_num(np.maximum(vals - bgc[None, :], 0.0))
+        mass = wgt.sum(axis=0)
+        rr = np.arange(-hw, hw + 1, dtype=np.float64)[:, None]
+        mu = (wgt * rr).sum(axis=0) / mass
+        sig = np.sqrt(np.maximum((wgt * (rr - mu) ** 2).sum(axis=0) / mass, 0.0))
+    # a profile much thinner than the stripe is spatter crossing the line, not wall
+    sig_exp = cfg.stripe_sigma_px
+    mass = np.where(np.nan_to_num(sig) >= 0.5 * sig_exp, mass, 0.0)
+    inner = np.arange(len(cols)) < max(3, back - 2)
     plateau = float(np.median(mass[inner]))
-    if plateau <= 0:
+    if not plateau > 0:
         return _NAN2.copy()
     f = mass / plateau
-    if toward_right:
-        idx = np.flatnonzero((f[:-1] >= 0.5) & (f[1:] < 0.5) & (cols[:-1] >= end - 3))
-        if len(idx) == 0:
-            return _NAN2.copy()
-        i = idx[0]
-    else:
-        idx = np.flatnonzero((f[:-1] < 0.5) & (f[1:] >= 0.5) & (cols[1:] <= end + 3))
-        if len(idx) == 0:
-            return _NAN2.copy()
-        i = idx[-1]
+    below = f < 0.5
+    # first crossing (walking toward the intersection) followed by two more low columns
+    stay = below.copy()
+    stay[:-2] &= below[1:-1] & below[2:]
+    idx = np.flatnonzero(~below[:-1] & stay[1:] & (np.arange(len(cols) - 1) >= 1))
+    if len(idx) == 0:
+        # no end before the walls meet: at a root gap that contradicts the centre line
+        return _NAN2.copy()
+    i = idx[0]
     ue = cols[i] + (f[i] - 0.5) / (f[i] - f[i + 1]) * (cols[i + 1] - cols[i])
     pe = np.array([[ue, kd * ue + bd]])
     if camera is not None:
         pe = _undistort(camera, pe)
-    # on the undistorted wall line: closest point
+    # the closest point on the undistorted wall line, not past the intersection
     k, b = seg.k, seg.b
     uq = (pe[0, 0] + k * (pe[0, 1] - b)) / (1 + k * k)
-    if toward_right and uq > vertex_u + 1.0 or (not toward_right) and uq < vertex_u - 1.0:
-        return _NAN2.copy()
+    uq = min(uq, vertex_u) if toward_right else max(uq, vertex_u)
     return np.array([uq, k * uq + b])
 
 
@@ -891,44 +947,61 @@ def render_synthetic_stripe(
     noise_dn: float = 1.0,
     rng: np.random.Generator | None = None,
     dtype: type = np.uint8,
+    cut_ends: bool = False,
+    end_blur_px: float = 0.7,
 ) -> np.ndarray:
     """A stripe image of known polylines (tests and timing).
 
     Args:
         size: ``(width, height)`` in px.
         pieces: Polylines, each (K, 2) vertices in px (u, v); a root gap is two
-            separate pieces.
+            separate pieces (plus, optionally, a short deeper one for the backing).
         sigma_px: Gaussian 1-sigma of the stripe profile across the line, px.
         peak_dn: Peak grey value above the background (8-bit scale).
         background_dn: Background level.
         noise_dn: Gaussian noise 1-sigma (needs ``rng``).
         rng: Random generator for the noise.
         dtype: ``np.uint8`` or ``np.uint16`` (16-bit values are the 8-bit ones x 257).
+        cut_ends: End each piece with a blurred step along the line (a surface
+            edge: the summed profile falls to half exactly at the end point)
+            instead of a round cap.
+        end_blur_px: Gaussian 1-sigma of that step, px.
 
     Returns:
         (H, W) image; the intensity at a pixel is ``peak * exp(-d^2 / 2 sigma^2)``
-        with ``d`` the distance to the nearest polyline.
+        with ``d`` the distance to the nearest polyline (the maximum over pieces).
     """
+    from scipy.special import ndtr
+
     W, H = size
-    uu, vv = np.meshgrid(np.arange(W, dtype=np.float32), np.arange(H, dtype=np.float32))
-    d2 = np.full((H, W), np.inf, np.float32)
+    uu, vv = np.meshgrid(np.arange(W, dtype=np.float64), np.arange(H, dtype=np.float64))
+    img = np.zeros((H, W), np.float64)
     for pc in pieces:
         pc = np.asarray(pc, dtype=np.float64)
-        for (ua, va), (ub, vb) in zip(pc[:-1], pc[1:], strict=True):
-            lo_v = int(max(0, math.floor(min(va, vb) - 6 * sigma_px)))
-            hi_v = int(min(H, math.ceil(max(va, vb) + 6 * sigma_px) + 1))
-            lo_u = int(max(0, math.floor(min(ua, ub) - 6 * sigma_px)))
-            hi_u = int(min(W, math.ceil(max(ua, ub) + 6 * sigma_px) + 1))
+        nseg = len(pc) - 1
+        for si, ((ua, va), (ub, vb)) in enumerate(zip(pc[:-1], pc[1:], strict=True)):
+            m = 6 * sigma_px + 6 * end_blur_px
+            lo_v, hi_v = int(max(0, math.floor(min(va, vb) - m))), int(min(H, math.ceil(max(va, vb) + m) + 1))
+            lo_u, hi_u = int(max(0, math.floor(min(ua, ub) - m))), int(min(W, math.ceil(max(ua, ub) + m) + 1))
             if lo_v >= hi_v or lo_u >= hi_u:
                 continue
             su, sv = uu[lo_v:hi_v, lo_u:hi_u], vv[lo_v:hi_v, lo_u:hi_u]
             du, dv = ub - ua, vb - va
-            L2 = du * du + dv * dv
-            t = np.clip(((su - ua) * du + (sv - va) * dv) / max(L2, 1e-12), 0.0, 1.0)
-            dd = (su - (ua + t * du)) ** 2 + (sv - (va + t * dv)) ** 2
-            np.minimum(d2[lo_v:hi_v, lo_u:hi_u], dd.astype(np.float32), out=d2[lo_v:hi_v, lo_u:hi_u])
-    img = background_dn + peak_dn * np.exp(-d2 / np.float32(2.0 * sigma_px**2))
+            L = math.hypot(du, dv)
+            t = ((su - ua) * du + (sv - va) * dv) / max(L * L, 1e-12)
+            first, last = si == 0, si == nseg - 1
+            lo_t = -np.inf if (cut_ends and first) else 0.0
+            hi_t = np.inf if (cut_ends and last) else 1.0
+            tc = np.clip(t, lo_t, hi_t)
+            d2 = (su - (ua + tc * du)) ** 2 + (sv - (va + tc * dv)) ** 2
+            val = np.exp(-d2 / (2.0 * sigma_px**2))
+            if cut_ends and first:
+                val = val * ndtr(t * L / end_blur_px)
+            if cut_ends and last:
+                val = val * ndtr((1.0 - t) * L / end_blur_px)
+            np.maximum(img[lo_v:hi_v, lo_u:hi_u], val, out=img[lo_v:hi_v, lo_u:hi_u])
+    img = background_dn + peak_dn * img
     if rng is not None and noise_dn > 0:
-        img = img + rng.normal(0.0, noise_dn, img.shape).astype(np.float32)
+        img = img + rng.normal(0.0, noise_dn, img.shape)
     scale, vmax = (257.0, 65535) if dtype == np.uint16 else (1.0, 255)
     return np.clip(img * scale + 0.5, 0, vmax).astype(dtype)
