@@ -67,7 +67,9 @@ def _scene_pixels(png: bytes, panel_px: int) -> np.ndarray:
 
 
 def test_viewer_in_chromium(browser, sample_results, tmp_path):
-    app = ViewerApp(sample_results, port=0, max_points=30_000)  # software WebGL: keep frames quick
+    update_docs = bool(os.environ.get("GLOBALLOCAL_UPDATE_SCREENSHOT"))
+    # software WebGL: few points keep the frames quick; the README screenshot shows the whole cloud
+    app = ViewerApp(sample_results, port=0, max_points=300_000 if update_docs else 30_000)
     try:
         page = browser.new_page(viewport={"width": 1100, "height": 700}, accept_downloads=True)
         page.set_default_timeout(90_000)  # software WebGL on a busy 2-core machine: the first frames are slow
@@ -84,16 +86,18 @@ def test_viewer_in_chromium(browser, sample_results, tmp_path):
             assert fmt in buttons, buttons
         assert "RMSE" in page.inner_text("body")
 
-        # a slider moved with the keyboard re-runs the coarse stage on the server
+        # typing a value into the depth-ratio slider's box re-runs the coarse stage on the server
+        # (arrow keys would also orbit viser's camera)
         before = app.server.scene.get_handle_by_name("/paths/coarse").points.copy()
-        slider = page.get_by_role("slider").nth(0)
-        slider.focus()
-        for _ in range(3):
-            slider.press("ArrowRight")
+        row = page.locator("div.mantine-Flex-root", has=page.get_by_text("depth ratio", exact=True))
+        box = row.locator("input.mantine-NumberInput-input").first
+        box.fill("0.95")
+        box.press("Enter")
         assert _wait_until(lambda: abs(app.gui_ratio.value - 0.95) < 1e-9)
         assert app.wait_idle(60) and app.last_error is None
         after = app.server.scene.get_handle_by_name("/paths/coarse").points
         assert after.shape != before.shape or not np.allclose(after, before)
+        assert page.get_by_role("slider").nth(0).get_attribute("aria-valuenow") == "0.95"
 
         # export buttons download the job files
         with page.expect_download(timeout=90_000) as dl:
@@ -126,7 +130,7 @@ def test_viewer_in_chromium(browser, sample_results, tmp_path):
         shot = tmp_path / "viewer.png"
         shot.write_bytes(png)
         assert not blank, f"the centre of the view is blank (screenshot {shot})"
-        if os.environ.get("GLOBALLOCAL_UPDATE_SCREENSHOT"):
+        if update_docs:
             from PIL import Image
 
             time.sleep(1.0)

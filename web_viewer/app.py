@@ -467,7 +467,7 @@ class ViewerApp:
         q = Rotation.from_matrix(poses.T_base_tcp[:, :3, :3]).as_quat(scalar_first=True)
         self.poses_handle = self.server.scene.add_batched_axes(
             "/poses", q.astype(np.float32), poses.T_base_tcp[:, :3, 3].astype(np.float32),
-            axes_length=6.0, axes_radius=0.25, visible=self.gui_show["poses"].value,
+            axes_length=4.0, axes_radius=0.15, visible=self.gui_show["poses"].value,
         )
         self.poses_handle.on_click(self._on_pose_click)
         if self.selected_pose is not None and self.selected_pose < len(poses):
@@ -492,8 +492,8 @@ class ViewerApp:
         ext = float(np.linalg.norm(hi - lo))
         # seen from the front (-Y) and above; the target sits right of the part's
         # centre so the part stays clear of the control panel on the right
-        c = c + np.array([0.18 * ext, 0.0, 0.0])
-        eye = c + ext * np.array([0.08, -0.75, 0.68])
+        c = c + np.array([0.28 * ext, 0.0, 0.0])
+        eye = c + ext * np.array([0.08, -0.9, 0.8])
         cam = self.server.initial_camera
         cam.look_at = tuple(map(float, c))
         cam.position = tuple(map(float, eye))
@@ -625,7 +625,8 @@ class ViewerApp:
             f"| {k} | {_fmt(1000.0 * v, 1)} |" for k, v in tim.items() if isinstance(v, (int, float))
         ]
         counts = res.report.get("counts", {})
-        crow = ", ".join(f"{k} {v}" for k, v in counts.items()) if counts else ""
+        keys = ("seam_points", "sections", "path_points", "corners")
+        crow = ", ".join(f"{k.replace('_', ' ')} {counts[k]}" for k in keys if k in counts)
         warn = "<br>".join(f"&#9888; {w}" for w in res.report.get("warnings", []))
         n_cloud = len(self._cloud_idx)
         note = (f"<small>{res.name}: {res.report.get('workpiece', '?')}, cloud {len(res.points_base)} points"
