@@ -215,14 +215,9 @@ def order_points(
         if okb.sum() < 2:
             break
         mb = np.stack([np.bincount(bi, Q[:, k], nb) for k in range(3)], axis=1)[okb] / cnt_b[okb, None]
-        mb = _smooth(mb, 1)
-        # keep the ends at the extreme projections so the skeleton spans the points
-        ends_t = np.array([t.min(), t.max()])
-        tan = _tangents(nodes)
-        e0 = nodes[0] + tan[0] * (ends_t[0] - 0.0)
-        e1 = nodes[-1] + tan[-1] * (ends_t[1] - s[-1])
-        poly = np.concatenate([e0[None], mb, e1[None]])
-        nodes, s = _resample(poly, refine_mm / 2)
+        # the skeleton runs from the first to the last bin mean; points past the ends
+        # are projected on the extended end segments
+        nodes, s = _resample(_smooth(mb, 1), refine_mm / 2)
     t, lat = _project(P, nodes, s, nrm)
     return CurveOrder(nodes=nodes, s=s, t=t, lateral=lat, method="graph", normal=nrm,
                       info={"voxels": len(cen), "diameter_nodes": len(path)})

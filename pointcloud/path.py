@@ -144,17 +144,24 @@ def detect_corners(
     for k, i in enumerate(peaks):
         lo_lim = t[peaks[k - 1]] + exclude_mm if k > 0 else t[0]
         hi_lim = t[peaks[k + 1]] - exclude_mm if k + 1 < len(peaks) else t[-1]
-        leg1 = (t >= max(t[i] - fit_mm, lo_lim)) & (t <= t[i] - exclude_mm)
-        leg2 = (t >= t[i] + exclude_mm) & (t <= min(t[i] + fit_mm, hi_lim))
-        if leg1.sum() < 3 or leg2.sum() < 3:
+        tc, corner, turn = float(t[i]), None, 0.0
+        for _ in range(3):  # legs relative to the refined corner, not to the peak sample
+            leg1 = (t >= max(tc - fit_mm, lo_lim)) & (t <= tc - exclude_mm)
+            leg2 = (t >= tc + exclude_mm) & (t <= min(tc + fit_mm, hi_lim))
+            if leg1.sum() < 3 or leg2.sum() < 3:
+                corner = None
+                break
+            c1, d1 = _line_fit(points[leg1])
+            c2, d2 = _line_fit(points[leg2])
+            turn = math.degrees(math.acos(float(np.clip(d1 @ d2, -1.0, 1.0))))
+            corner = _closest_between_lines(c1, d1, c2, d2)
+            # the corner's parameter: interpolated at the nearest sample
+            j = int(np.argmin(np.linalg.norm(points - corner, axis=1)))
+            tc = float(t[j] + (corner - points[j]) @ (d1 + d2) / max(np.linalg.norm(d1 + d2), 1e-12))
+        if corner is None or turn < angle_deg:
             continue
-        c1, d1 = _line_fit(points[leg1])
-        c2, d2 = _line_fit(points[leg2])
-        turn = math.degrees(math.acos(float(np.clip(d1 @ d2, -1.0, 1.0))))
-        if turn < angle_deg:
-            continue
-        cp.append(_closest_between_lines(c1, d1, c2, d2))
-        ct.append(t[i])
+        cp.append(corner)
+        ct.append(tc)
     return np.asarray(ct, np.float64), np.asarray(cp, np.float64).reshape(-1, 3)
 
 

@@ -25,10 +25,16 @@ Butt joints (V-groove):
    down along the plate normal to the root. The seam points of a V wall are
    spread evenly in depth between the threshold ``a = ratio * h_max`` and the
    root depth ``D``, so their mean depth is ``(a + D) / 2`` - also with
-   symmetric noise - and ``D = 2 * mean - a``; ``D`` is taken as the median over
-   the sliding window (a section holds few points, the depth changes slowly).
+   symmetric noise - and ``D = 2 * mean - a``; the mean is taken over the
+   sliding window (a section holds few points, the depth changes slowly); then
+   the depth profile is made smooth: a robust quadratic in ``t`` fitted away
+   from the ends gives the depth within one window of each end (one-sided
+   window; root faces seen through the end face) and replaces outliers.
    This keeps the root at root level instead of ``(1 - ratio) / 2 * h_max``
    (0.4 mm for a 10.5 mm groove) above it.
+6. Ends: the seam ends where the rule's points stop along ``t`` (not at the
+   last full section); one point is added there on the line through the last
+   few millimetres of sections.
 
 Fillet joints: the seam is the intersection line of the two plate planes from
 the segmentation, sampled every ``bin_mm`` over the stretch where both plates
@@ -57,7 +63,7 @@ log = logging.getLogger(__name__)
 #: Parameters of :func:`extract_seam_points` that a config object may supply.
 SEAM_PARAMS = (
     "depth_ratio", "hmax_percentile", "window_mm", "bin_mm", "lateral_gate_mm", "steep_angle_deg",
-    "order_cell_mm", "min_section_points", "root_correction",
+    "order_cell_mm", "min_section_points", "root_correction", "extend_ends", "end_fit_mm", "soft_mm", "tail_mm",
 )
 
 
@@ -108,15 +114,18 @@ def _from_config(config: object | None, defaults: dict, given: dict) -> dict:
 
 
 def _group_percentile(group: np.ndarray, values: np.ndarray, q: float, n_groups: int) -> np.ndarray:
-    """(n_groups,) q-th percentile (nearest rank) of ``values`` per group; NaN for empty groups."""
+    """(n_groups,) q-th percentile (linear interpolation) of ``values`` per group; NaN for empty groups."""
     order = np.lexsort((values, group))
     g, v = group[order], values[order]
     cnt = np.bincount(g, minlength=n_groups)
     start = np.concatenate([[0], np.cumsum(cnt)[:-1]])
     out = np.full(n_groups, np.nan)
     ok = cnt > 0
-    pos = start[ok] + np.floor(q / 100.0 * (cnt[ok] - 1) + 0.5).astype(np.int64)
-    out[ok] = v[pos]
+    f = q / 100.0 * (cnt[ok] - 1)
+    lo = np.floor(f).astype(np.int64)
+    hi = np.minimum(lo + 1, cnt[ok] - 1)
+    frac = f - lo
+    out[ok] = (1.0 - frac) * v[start[ok] + lo] + frac * v[start[ok] + hi]
     return out
 
 
@@ -154,6 +163,10 @@ def extract_seam_points(
     order_cell_mm: float | None = None,
     min_section_points: int | None = None,
     root_correction: bool | None = None,
+    extend_ends: bool | None = None,
+    end_fit_mm: float | None = None,
+    soft_mm: float | None = None,
+    tail_mm: float | None = None,
     config: object | None = None,
 ) -> SeamPoints:
     """Seam points by the depth rule (butt) or the plane intersection (fillet).
@@ -165,7 +178,7 @@ def extract_seam_points(
         depth_ratio: Keep groove points with ``d >= depth_ratio * h_max`` (0.92).
         hmax_percentile: Percentile of ``d`` per section taken as h_max (99).
         window_mm: Sliding window of the local h_max along the seam, mm (10).
-        bin_mm: Section length along the seam, mm (0.5).
+        bin_mm: Section length along the seam, mm (1.0).
         lateral_gate_mm: Groove points farther from the centre line are ignored, mm (3).
         steep_angle_deg: Points whose normal is farther than this from the plate
             normal (vertical root faces) are ignored; None (default) = no test
@@ -174,6 +187,17 @@ def extract_seam_points(
         order_cell_mm: Voxel size of the groove skeleton, mm (5).
         min_section_points: Sections with fewer seam points are dropped (3).
         root_correction: Move the section centroid down to the root (True).
+        extend_ends: Add a seam point at each end where the rule's points run
+            past the last full section (True); it lies on the line fitted to
+            the last ``end_fit_mm`` of sections.
+        end_fit_mm: Length of that line fit, mm (5).
+        soft_mm: Width of the soft edge of the rule for the section estimates, mm
+            (0.1; 0 = hard): points within ``soft_mm / 2`` of the threshold count
+            partly, so the estimates change smoothly with the plane. The seam
+            point labels use the hard rule.
+        tail_mm: The root depth is estimated a second time without the points
+            more than this below the first estimate (root faces and mixed
+            pixels in a root gap), mm (0.5; 0 = one pass).
         config: Optional object whose attributes of the same names give the
             defaults (e.g. the application's ``SeamConfig``); explicit keyword
             arguments win.
@@ -185,12 +209,14 @@ def extract_seam_points(
         NoGrooveError: no groove points, or none passes the rule.
     """
     t0 = time.perf_counter()
-    defaults = dict(depth_ratio=0.92, hmax_percentile=99.0, window_mm=10.0, bin_mm=0.5, lateral_gate_mm=3.0,
-                    steep_angle_deg=None, order_cell_mm=5.0, min_section_points=3, root_correction=True)
+    defaults = dict(depth_ratio=0.92, hmax_percentile=99.0, window_mm=10.0, bin_mm=1.0, lateral_gate_mm=3.0,
+                    steep_angle_deg=None, order_cell_mm=5.0, min_section_points=3, root_correction=True,
+                    extend_ends=True, end_fit_mm=5.0, soft_mm=0.1, tail_mm=0.5)
     kw = _from_config(config, defaults, dict(
         depth_ratio=depth_ratio, hmax_percentile=hmax_percentile, window_mm=window_mm, bin_mm=bin_mm,
         lateral_gate_mm=lateral_gate_mm, steep_angle_deg=steep_angle_deg, order_cell_mm=order_cell_mm,
-        min_section_points=min_section_points, root_correction=root_correction))
+        min_section_points=min_section_points, root_correction=root_correction, extend_ends=extend_ends,
+        end_fit_mm=end_fit_mm, soft_mm=soft_mm, tail_mm=tail_mm))
     P = check_points(points, name="seam stage points")
     labels = np.asarray(segmentation.labels)
     if labels.shape != (len(P),):
@@ -241,41 +267,69 @@ def _butt_seam(P: np.ndarray, labels: np.ndarray, normals: np.ndarray | None, pl
     win = max(1, int(round(kw["window_mm"] / kw["bin_mm"])))
     h_loc = _fill_nan(rolling_median(h_bin, win))
     thr = kw["depth_ratio"] * h_loc
-    band = use & (d >= thr[ub])
+    band = use & (d >= thr[ub])  # the paper's rule: the seam points (labels)
     if band.sum() < 10:
         raise NoGrooveError(f"no seam: only {int(band.sum())} groove points pass d >= {kw['depth_ratio']} h_max")
-    bb = b[band]
-    Gb, lb = G[band], lat[band]
-    cnt = np.bincount(bb, minlength=n_bins).astype(np.float64)
+    # the section estimates use the rule with a soft edge (a ramp of soft_mm across the
+    # threshold, and across the wall split), so that a point near the threshold cannot
+    # flip a section: the path then changes smoothly with the plane (RANSAC seed)
+    soft = float(kw["soft_mm"])
+    w_all = np.clip((d - thr[ub]) / soft + 0.5, 0.0, 1.0) if soft > 0 else band.astype(np.float64)
+    cand = use & (w_all > 0)
+    bb = b[cand]
+    Gb, lb, wb = G[cand], lat[cand], w_all[cand]
+    cnt = np.bincount(b[band], minlength=n_bins).astype(np.float64)
 
-    def mean(v: np.ndarray, w: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    def wmean(v: np.ndarray, w: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         c = np.bincount(bb, w, minlength=n_bins)
-        s = np.bincount(bb, v * w, minlength=n_bins)
-        return s / np.maximum(c, 1e-12), c
+        return np.bincount(bb, v * w, minlength=n_bins) / np.maximum(c, 1e-12), c
+
+    def right_weight(uc: np.ndarray) -> np.ndarray:
+        if soft > 0:
+            return np.clip((lb - uc[bb]) / (2.0 * soft) + 0.5, 0.0, 1.0)
+        return (lb > uc[bb]).astype(np.float64)
 
     # balanced centre: mean of the two walls' means, split at the current centre (2 iterations)
-    uc, _ = mean(lb, np.ones_like(lb))
+    uc, _ = wmean(lb, wb)
     for _ in range(2):
-        right = (lb > uc[bb]).astype(np.float64)
-        ml, cl = mean(lb, 1.0 - right)
-        mr, cr = mean(lb, right)
-        both = (cl > 0) & (cr > 0)
-        uc = np.where(both, 0.5 * (ml + mr), uc)
-    right = (lb > uc[bb]).astype(np.float64)
+        r = right_weight(uc)
+        ml, cl = wmean(lb, wb * (1.0 - r))
+        mr, cr = wmean(lb, wb * r)
+        uc = np.where((cl > 0) & (cr > 0), 0.5 * (ml + mr), uc)
+    r = right_weight(uc)
     cen = np.zeros((n_bins, 3))
-    cl = np.bincount(bb, 1.0 - right, minlength=n_bins)
-    cr = np.bincount(bb, right, minlength=n_bins)
+    cl = np.bincount(bb, wb * (1.0 - r), minlength=n_bins)
+    cr = np.bincount(bb, wb * r, minlength=n_bins)
+    call = np.bincount(bb, wb, minlength=n_bins)
     for k in range(3):
-        ml = np.bincount(bb, Gb[:, k] * (1.0 - right), minlength=n_bins) / np.maximum(cl, 1e-12)
-        mr = np.bincount(bb, Gb[:, k] * right, minlength=n_bins) / np.maximum(cr, 1e-12)
-        mall = np.bincount(bb, Gb[:, k], minlength=n_bins) / np.maximum(cnt, 1e-12)
-        cen[:, k] = np.where((cl > 0) & (cr > 0), 0.5 * (ml + mr), mall)
+        ml = np.bincount(bb, Gb[:, k] * wb * (1.0 - r), minlength=n_bins) / np.maximum(cl, 1e-12)
+        mr = np.bincount(bb, Gb[:, k] * wb * r, minlength=n_bins) / np.maximum(cr, 1e-12)
+        mall = np.bincount(bb, Gb[:, k] * wb, minlength=n_bins) / np.maximum(call, 1e-12)
+        cen[:, k] = np.where((cl > 1e-6) & (cr > 1e-6), 0.5 * (ml + mr), mall)
     d_c = -(cen @ n + plane[3])
     keep = cnt >= kw["min_section_points"]
     if kw["root_correction"]:
-        # root depth D = 2 mean - a per section, then the median over the window
-        d_sec = np.where(keep, 2.0 * d_c - thr, np.nan)
-        depth = _fill_nan(rolling_median(d_sec, win))
+        # root depth D = 2 mean(d) - a over the sliding window (weighted sums of the
+        # rule's points, so that D changes smoothly along the seam and with the plane)
+        box = np.ones(win)
+        dc = d[cand]
+        thr_c = thr[bb]
+
+        def window_depth(w: np.ndarray) -> np.ndarray:
+            sw = np.convolve(np.bincount(bb, w, minlength=n_bins), box, mode="same")
+            swd = np.convolve(np.bincount(bb, w * dc, minlength=n_bins), box, mode="same")
+            swa = np.convolve(np.bincount(bb, w * thr_c, minlength=n_bins), box, mode="same")
+            return np.where(sw > 0, (2.0 * swd - swa) / np.maximum(sw, 1e-12), d_c)
+
+        depth = window_depth(wb)
+        # second pass without the deep tail (root faces, mixed pixels in a root gap): points
+        # more than tail_mm below the first estimate fade out over soft_mm
+        tail = float(kw["tail_mm"])
+        if tail > 0:
+            fade = np.clip(((depth[bb] + tail) - dc) / max(soft, 1e-6) + 0.5, 0.0, 1.0)
+            depth = window_depth(wb * fade)
+        depth = _robust_depth(depth, t_lo + (np.arange(n_bins) + 0.5) * kw["bin_mm"], call > 0,
+                              end_zone_mm=kw["window_mm"])
     else:
         depth = d_c
     seam = cen - np.outer(depth - d_c, n)
@@ -295,11 +349,18 @@ def _butt_seam(P: np.ndarray, labels: np.ndarray, normals: np.ndarray | None, pl
     conf = np.clip(cnt / np.median(cnt[keep]), 0.0, 1.0) * (0.5 + 0.5 * np.clip(2.0 * balance, 0.0, 1.0))
     t_sec = t_lo + (np.arange(n_bins) + 0.5) * kw["bin_mm"]
     # the section's own t: mean of its seam points (ends are partial sections)
-    t_mean = np.bincount(bb, t[band], minlength=n_bins) / np.maximum(cnt, 1e-12)
-    t_sec = np.where(cnt > 0, t_mean, t_sec)
+    t_mean = np.bincount(bb, t[cand] * wb, minlength=n_bins) / np.maximum(call, 1e-12)
+    t_sec = np.where(call > 0, t_mean, t_sec)
     mask = np.zeros(len(P), bool)
     mask[gi[band]] = True
+    pts, ts, dep, hm = seam[keep], t_sec[keep], depth[keep], h_loc[keep]
+    cn, cf = cnt[keep].astype(np.int64), conf[keep]
+    if kw["extend_ends"] and len(ts) >= 4:
+        pts, ts, dep, hm, cn, cf, ext = _extend_ends(pts, ts, dep, hm, cn, cf, np.sort(t[band]), kw)
+    else:
+        ext = (0.0, 0.0)
     info = {
+        "end_extension_mm": [float(ext[0]), float(ext[1])],
         "groove_points": len(d_all),
         "low_groove_points": len(gi),
         "seam_points": int(band.sum()),
@@ -311,10 +372,87 @@ def _butt_seam(P: np.ndarray, labels: np.ndarray, normals: np.ndarray | None, pl
         "time_s": time.perf_counter() - t0,
     }
     return SeamPoints(
-        points_base=seam[keep], t_mm=t_sec[keep], depth_mm=depth[keep], hmax_mm=h_loc[keep],
-        count=cnt[keep].astype(np.int64), confidence=conf[keep], normal=n.copy(), mask=mask, joint="butt",
-        info=info,
+        points_base=pts, t_mm=ts, depth_mm=dep, hmax_mm=hm, count=cn, confidence=cf, normal=n.copy(), mask=mask,
+        joint="butt", info=info,
     )
+
+
+def _robust_depth(depth: np.ndarray, t: np.ndarray, ok: np.ndarray, *, end_zone_mm: float, degree: int = 2,
+                  k_sigma: float = 3.0, min_mm: float = 0.15) -> np.ndarray:
+    """Root depths along the seam made consistent with its smooth depth profile.
+
+    The root depth below the fitted plate plane changes slowly along a seam (a
+    bowed or twisted plate: a low-order curve). A robust polynomial of ``degree``
+    in ``t`` (iteratively reweighted least squares, Tukey weights at 4.685 robust
+    sigmas) is fitted to the sections away from the two ends. Within
+    ``end_zone_mm`` of an end the fitted value is used: there the sliding window
+    is one-sided and the root faces of a root gap, seen through the plate's end
+    face, pull the estimate down. Elsewhere only depths farther than ``k_sigma``
+    robust sigmas (and ``min_mm``) from the fit are replaced.
+    """
+    idx = np.flatnonzero(ok & np.isfinite(depth))
+    if len(idx) < 3 * (degree + 1):
+        return depth
+    tt = t[idx]
+    inner = (tt - tt[0] >= end_zone_mm) & (tt[-1] - tt >= end_zone_mm)
+    if inner.sum() < 3 * (degree + 1):
+        inner = np.ones(len(idx), bool)
+    c, sc = float(tt.mean()), max(float(np.ptp(tt)), 1e-9)
+    A = np.vander((tt - c) / sc, degree + 1)
+    y = depth[idx]
+    w = inner.astype(np.float64)
+    sig = 1.0
+    for _ in range(5):
+        coef, *_ = np.linalg.lstsq(A * w[:, None], y * w, rcond=None)
+        r = y - A @ coef
+        sig = max(1.4826 * float(np.median(np.abs(r[inner]))), 1e-6)
+        w = np.where(inner, np.clip(1.0 - (r / (4.685 * sig)) ** 2, 0.0, None), 0.0)
+    fit = A @ coef
+    out = depth.copy()
+    replace = ~inner | (np.abs(y - fit) > max(k_sigma * sig, min_mm))
+    out[idx[replace]] = fit[replace]
+    return out
+
+
+def _extend_ends(pts, ts, dep, hm, cn, cf, t_band, kw):  # noqa: ANN001, ANN202 - private arrays
+    """Add one seam point at each end where the rule's points run on past the last full section.
+
+    The end of the seam is where the seam points (sorted along ``t``) stop: the
+    run of points that continues past the last kept section with gaps of at most
+    ``2 * bin_mm``. The added point lies on the straight line fitted (least
+    squares in ``t``) to the kept sections of the last ``end_fit_mm``.
+    """
+    gap = 2.0 * kw["bin_mm"]
+    fit = kw["end_fit_mm"]
+    out = [pts, ts, dep, hm, cn, cf]
+    ext = [0.0, 0.0]
+    for side in (0, 1):
+        if side == 0:
+            tb = -t_band[::-1]  # walk outward from the first section: negate to reuse the same code
+            t_edge = -ts[0]
+        else:
+            tb = t_band
+            t_edge = ts[-1]
+        beyond = tb[tb > t_edge]
+        if len(beyond) == 0:
+            continue
+        steps = np.diff(np.concatenate([[t_edge], beyond]))
+        run = int(np.argmax(steps > gap)) if np.any(steps > gap) else len(beyond)
+        if run == 0:
+            continue
+        t_end = float(beyond[run - 1])
+        if t_end - t_edge < 0.25 * kw["bin_mm"]:
+            continue
+        sel = (ts >= ts[0]) & (ts <= ts[0] + fit) if side == 0 else (ts >= ts[-1] - fit)
+        A = np.stack([np.ones(int(sel.sum())), ts[sel]], axis=1)
+        coef, *_ = np.linalg.lstsq(A, pts[sel], rcond=None)
+        t_new = -t_end if side == 0 else t_end
+        p_new = coef[0] + coef[1] * t_new
+        ext[side] = t_end - t_edge
+        rows = [p_new[None], [t_new], [dep[0 if side == 0 else -1]], [hm[0 if side == 0 else -1]], [0], [0.5]]
+        out = [np.concatenate([r, o]) if side == 0 else np.concatenate([o, r]) for r, o in zip(rows, out, strict=True)]
+        pts, ts, dep, hm, cn, cf = out
+    return (*out, ext)
 
 
 def _fillet_seam(P: np.ndarray, seg: Segmentation, plane: np.ndarray, kw: dict, t0: float) -> SeamPoints:

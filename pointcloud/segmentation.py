@@ -1,9 +1,13 @@
 """Plate / groove segmentation of a pre-processed cloud (seed 002, section III.B).
 
 1. **Planes.** RANSAC planes are peeled off a seeded random subset of the cloud
-   one after another (open3d ``segment_plane`` with its adaptive stopping rule,
-   then least-squares refits on the subset's points within the inlier band),
-   until the next plane holds less than ``min_plane_fraction`` of the points.
+   one after another (adaptive RANSAC: hypotheses are drawn in vectorised
+   batches until an all-inlier sample was drawn with ``ransac_probability`` for
+   the best inlier ratio so far; then least-squares refits on the subset's points
+   within the inlier band), until the next plane holds less than
+   ``min_plane_fraction`` of the points. open3d's ``segment_plane`` does the
+   same, but its parallel loop does not give the same plane twice for one seed
+   (2 different planes in 6 runs here), and the same seed must give the same path.
 2. **Backing table.** A plane with (almost) nothing below it and a good part of
    the cloud above it is the support the part rests on; its points - also the
    strip seen through a root gap - are labelled ``other`` and never join the
@@ -42,7 +46,6 @@ from scipy.spatial import cKDTree
 
 from pointcloud.errors import CloudTooSmallError, NoGrooveError, NoPlaneError
 from pointcloud.types import LABEL_GROOVE, LABEL_OTHER, LABEL_PLATE, LABEL_REJECTED, LABEL_SEAM, Segmentation
-from structured_light._open3d import o3d
 from structured_light.checks import check_points
 
 log = logging.getLogger(__name__)
@@ -100,6 +103,52 @@ def _lsq_plane(points: np.ndarray, up: np.ndarray) -> np.ndarray:
     return np.concatenate([n, [-float(n @ c)]])
 
 
+def ransac_plane(
+    points: np.ndarray,
+    *,
+    inlier_mm: float,
+    rng: np.random.Generator,
+    probability: float = 0.9999,
+    max_iterations: int = 1000,
+    batch: int = 64,
+) -> tuple[np.ndarray, int, int]:
+    """Plane RANSAC with the adaptive stopping rule, vectorised over batches of hypotheses.
+
+    Args:
+        points: (N, 3) points to score on, mm.
+        inlier_mm: Inlier band half-width, mm.
+        rng: Random generator (the only source of randomness: same seed, same plane).
+        probability: Stop once an all-inlier sample was drawn with this probability
+            for the best inlier ratio so far (:func:`ransac_iterations`).
+        max_iterations: Upper bound of hypotheses.
+        batch: Hypotheses drawn and scored together.
+
+    Returns:
+        ``(plane, inliers, iterations)``: (4,) best plane (unit normal, arbitrary
+        sign), its inlier count and the hypotheses drawn.
+    """
+    n = len(points)
+    best = (np.array([0.0, 0.0, 1.0, 0.0]), -1)
+    done, needed = 0, int(max_iterations)
+    while done < min(needed, max_iterations):
+        k = min(batch, max_iterations - done)
+        idx = rng.integers(0, n, size=(k, 3))
+        a, b, c = points[idx[:, 0]], points[idx[:, 1]], points[idx[:, 2]]
+        nrm = np.cross(b - a, c - a)
+        ln = np.linalg.norm(nrm, axis=1)
+        ok = ln > 1e-9
+        nrm = nrm / np.where(ok, ln, 1.0)[:, None]
+        d = -np.einsum("ij,ij->i", nrm, a)
+        counts = (np.abs(points @ nrm.T + d) <= inlier_mm).sum(axis=0)
+        counts[~ok] = -1
+        j = int(np.argmax(counts))
+        if counts[j] > best[1]:
+            best = (np.concatenate([nrm[j], [d[j]]]), int(counts[j]))
+            needed = ransac_iterations(best[1] / n, probability)
+        done += k
+    return best[0], best[1], done
+
+
 def fit_plane_ransac(
     points: np.ndarray,
     *,
@@ -107,16 +156,16 @@ def fit_plane_ransac(
     seed: int = 0,
     probability: float = 0.9999,
     max_iterations: int = 1000,
-    sample_size: int = 20000,
+    sample_size: int = 5000,
     refine_iterations: int = 2,
     up: object = (0.0, 0.0, 1.0),
 ) -> PlaneModel:
-    """Fit one plane: open3d RANSAC on a seeded subset, then least squares on the inliers.
+    """Fit one plane: seeded adaptive RANSAC on a subset, then least squares on the inliers.
 
     Args:
         points: (N, 3) points, mm.
         inlier_mm: Inlier band half-width, mm.
-        seed: Seed of the subset and of open3d's RANSAC.
+        seed: Seed of the subset and of the hypotheses.
         probability: Success probability of the adaptive stopping rule.
         max_iterations: Upper bound of RANSAC iterations.
         sample_size: Points of the random subset RANSAC scores on.
@@ -130,14 +179,10 @@ def fit_plane_ransac(
     up_v = np.asarray(up, np.float64)
     rng = np.random.default_rng(seed)
     sub = P if len(P) <= sample_size else P[np.sort(rng.choice(len(P), sample_size, replace=False))]
-    o3d.utility.random.seed(int(seed) % (2**31))
-    pc = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(sub))
-    model, inl = pc.segment_plane(float(inlier_mm), 3, int(max_iterations), float(probability))
-    plane = np.asarray(model, np.float64)
-    plane /= np.linalg.norm(plane[:3])
+    plane, _, iters = ransac_plane(sub, inlier_mm=inlier_mm, rng=rng, probability=probability,
+                                   max_iterations=max_iterations)
     if plane[:3] @ up_v < 0:
         plane = -plane
-    ratio_sub = len(inl) / max(len(sub), 1)
     for _ in range(max(0, refine_iterations)):
         mask = np.abs(signed_distance(P, plane)) <= inlier_mm
         if mask.sum() < 3:
@@ -146,13 +191,13 @@ def fit_plane_ransac(
     dist = signed_distance(P, plane)
     mask = np.abs(dist) <= inlier_mm
     rms = float(np.sqrt(np.mean(dist[mask] ** 2))) if mask.any() else float("nan")
-    return PlaneModel(
-        plane=plane,
-        inliers=mask,
-        inlier_ratio=float(mask.mean()),
-        iterations=min(ransac_iterations(ratio_sub, probability), int(max_iterations)),
-        rms_mm=rms,
-    )
+    return PlaneModel(plane=plane, inliers=mask, inlier_ratio=float(mask.mean()), iterations=int(iters), rms_mm=rms)
+
+
+def _refit_all(P: np.ndarray, plane: np.ndarray, inlier_mm: float, up: np.ndarray) -> np.ndarray:
+    """Least-squares plane through every point within the band of ``plane``."""
+    mask = np.abs(signed_distance(P, plane)) <= inlier_mm
+    return _lsq_plane(P[mask], up) if mask.sum() >= 3 else plane
 
 
 def voxel_clusters(points: np.ndarray, cell_mm: float) -> np.ndarray:
@@ -343,7 +388,8 @@ def segment_cloud(
             "is the backing table"
         )
     main = cands[0]
-    plane = main["model"].plane
+    # final refit on every point of the band: the plane no longer depends on the seeded subset
+    plane = _refit_all(P, main["model"].plane, plane_inlier_mm, up_v)
     s_main = signed_distance(P, plane)
     main_inl = np.abs(s_main) <= plane_inlier_mm
     depth = -s_main
@@ -382,7 +428,7 @@ def segment_cloud(
         if joint == "fillet" and web is None:
             raise NoGrooveError("no fillet web: no second plate plane at 45-135 degrees meets the main plate")
     if web is not None:
-        plane2 = web["model"].plane
+        plane2 = _refit_all(P, web["model"].plane, plane_inlier_mm, up_v)
         o, d = plane_intersection(plane, plane2)
         web_inl = np.abs(signed_distance(P, plane2)) <= plane_inlier_mm
         labels[main_inl & not_table] = LABEL_PLATE
@@ -447,6 +493,7 @@ __all__ = [
     "PlaneModel",
     "check_plane",
     "fit_plane_ransac",
+    "ransac_plane",
     "line_distance",
     "plane_intersection",
     "ransac_iterations",

@@ -81,7 +81,8 @@ class SyntheticCloud:
         joint_normal: (3,) unit truth joint normal.
         up: (3,) unit direction toward the sensor (base +Z in the new frame).
         T_new_base: (4, 4) transform applied to the base-frame data.
-        truth_labels: (N,) int8 per cloud point: 1 part, 0 table, -1 outlier.
+        truth_labels: (N,) int8 per cloud point: 1 part, 0 table, -1 planted
+            outlier, -2 flying pixel.
         kind: Workpiece kind.
     """
 
@@ -158,7 +159,7 @@ def cloud_from_truth(
 
     Returns:
         ``(cloud, truth_labels)``: the cloud and (N,) int8 labels 1 part, 0 table,
-        -1 planted outlier.
+        -1 planted outlier, -2 flying pixel (moved between the two sides of a depth jump).
     """
     pts_all, cam_all, pix_all, lab_all = [], [], [], []
     W, H = cameras[0].width, cameras[0].height
@@ -185,6 +186,7 @@ def cloud_from_truth(
         p = p + ray * rng.normal(0.0, noise.ray_sigma_mm, (len(p), 1))
         p = p + rng.normal(0.0, noise.iso_sigma_mm, p.shape)
         lab = np.where(tr.is_part.ravel()[pix], 1, 0).astype(np.int8)
+        lab[flying.ravel()[pix]] = -2
         n_out = int(round(noise.outlier_fraction * len(p)))
         oi = rng.choice(len(p), n_out, replace=False)
         p[oi] += ray[oi] * (rng.choice([-1.0, 1.0], n_out) * rng.uniform(2.0, 30.0, n_out))[:, None]
