@@ -132,6 +132,7 @@ def write_calibration_yaml(path: str | os.PathLike, fields: dict) -> None:
         fs.release()
         if all(fields.get(k) is not None for k in STANDARD_KEYS):
             read_calibration(tmp)
+        os.chmod(tmp, 0o644)
         os.replace(tmp, path)
     finally:
         if os.path.exists(tmp):
@@ -257,6 +258,7 @@ def _detections_cached(cset: CalibrationSet, out: Path, progress: Callable[[int]
     os.close(fd)
     try:
         np.savez(tmp, fingerprint=np.array(fp), missing=np.array(json.dumps(list(det.missing))), **arrays)
+        os.chmod(tmp, 0o644)
         os.replace(tmp, path)
     finally:
         if os.path.exists(tmp):
@@ -587,6 +589,7 @@ def _plot_bars(path: Path, groups: dict, title: str, ylabel: str, *, threshold: 
     os.close(fd)
     try:
         fig.savefig(tmp)
+        os.chmod(tmp, 0o644)
         os.replace(tmp, path)
     finally:
         plt.close(fig)
@@ -635,6 +638,7 @@ def write_step_report(out: Path, step: str, report: dict) -> None:
     fd, tmp = tempfile.mkstemp(prefix=".report.md.", dir=out)
     with os.fdopen(fd, "w") as f:
         f.write(md)
+    os.chmod(tmp, 0o644)
     os.replace(tmp, out / "report.md")
 
 
@@ -937,10 +941,14 @@ def calibrate_laser_set(
         warns.append("laser: fewer than 3 views with flange poses: T_flange_cam not calibrated (identity written)")
     w, h = cset.laser_image_size
     angle = float(np.degrees(np.arcsin(min(1.0, abs(nrm[2])))))
+    # datasheet values of the laser (not calibrated), when the set records them
+    design = {k: float(v) for k, v in (cset.manifest.get("laser_design") or {}).items()
+              if k in ("fan_angle_deg", "sheet_sigma_mm", "wavelength_nm", "standoff_mm")}
+    design.setdefault("standoff_mm", float(abs(plane.C)))
     sensor = LaserSensor(
         name="calibrated", camera=PinholeModel("laser_cam", w, h, cam.K, cam.dist),
-        plane=np.array([plane.A, plane.B, plane.C]), T_flange_cam=T_fc, standoff_mm=float(abs(plane.C)),
-        triangulation_angle_deg=float(np.clip(angle, 5.0, 80.0)),
+        plane=np.array([plane.A, plane.B, plane.C]), T_flange_cam=T_fc,
+        triangulation_angle_deg=float(np.clip(angle, 5.0, 80.0)), **design,
     )
     return LaserResult(cam, plane, tuple(he), refined, sensor, per_view, tuple(warns))
 
@@ -1132,6 +1140,7 @@ def simulate_calibration_set(
         bit_depth=bit_depth, robot_noise_mm=robot_noise_mm, robot_noise_deg=robot_noise_deg,
     )
     laser_kw: dict = {}
+    extra_laser: dict = {}
     if n_laser_views:
         from structured_light.calib_target import simulate_laser_views
         from structured_light.laser import write_laser_calibration
@@ -1140,6 +1149,8 @@ def simulate_calibration_set(
             prof.name, noise=nz, seed=seed, n_views=n_laser_views, bit_depth=bit_depth,
             robot_noise_mm=robot_noise_mm, robot_noise_deg=robot_noise_deg,
         )
+        extra_laser = {"laser_design": {"fan_angle_deg": sensor.fan_angle_deg, "sheet_sigma_mm": sensor.sheet_sigma_mm,
+                                        "wavelength_nm": sensor.wavelength_nm, "standoff_mm": sensor.standoff_mm}}
         laser_kw = dict(laser_views=lviews, laser_image_size=(sensor.camera.width, sensor.camera.height),
                         laser_board=lboard, laser_truth_writer=lambda p: write_laser_calibration(sensor, p),
                         truth_extra={"T_base_laser_board": T_lb})
@@ -1148,5 +1159,5 @@ def simulate_calibration_set(
         projector_size=(calib.projector.width, calib.projector.height), views=views, bit_depth=bit_depth,
         truth=truth, force=force, progress=progress, **laser_kw,
         extra={"rig_profile": prof.name, "noise": nz.name, "seed": int(seed), "created_by": "globallocal simulate-calibration",
-               "robot_noise": {"mm": robot_noise_mm, "deg": robot_noise_deg}},
+               "robot_noise": {"mm": robot_noise_mm, "deg": robot_noise_deg}, **extra_laser},
     )

@@ -311,7 +311,7 @@ def view_diversity(
         coverage=float(coverage), distance_min_mm=float(dist.min()), distance_max_mm=float(dist.max()),
     )
     if n < 10:
-        warnings.append(f"{name}: only {n} views (10 or more recommended; 20-30 for sub-0.1 % focal length)")
+        warnings.append(f"{name}: only {n} views (10 or more recommended)")
     if tilts.max() < 15.0:
         warnings.append(
             f"{name}: the board is never tilted by more than {tilts.max():.1f} deg to the optical axis "
