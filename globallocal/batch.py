@@ -200,6 +200,8 @@ def _run_set(task: _Task) -> SetOutcome:
         if stage not in done:
             done.append(stage)
         _write_progress(task.progress_file, {"name": task.name, "stages": done})
+        if _inline_hook is not None:  # jobs == 1: the bars live in this thread, redraw them now
+            _inline_hook()
 
     outcome = SetOutcome(name=task.name, capture_dir=task.capture_dir, out_dir=task.out_dir, status="failed")
     tmp_root = None
@@ -240,6 +242,10 @@ def _skipped(name: str, capture_dir: Path, out_dir: Path) -> SetOutcome:
         accuracy=dict(report.get("accuracy", {})), timings_s=dict(report.get("timings_s", {})),
         warnings=list(report.get("warnings", [])),
     )
+
+
+#: Set by :func:`run_batch` while it runs sets in its own thread (``jobs == 1``).
+_inline_hook: Callable[[], None] | None = None
 
 
 class _InlineExecutor(Executor):
@@ -398,11 +404,12 @@ def run_batch(
     done_stages: dict[str, set[str]] = {outcomes[i].name: set(outcomes[i].timings_s) for i in outcomes}
     bars.finished(len(outcomes))
     bars.set_stage_counts(_stage_counts(progress_dir, done_stages))
+    global _inline_hook
+    if isinstance(ex, _InlineExecutor):
+        _inline_hook = lambda: bars.set_stage_counts(_stage_counts(progress_dir, done_stages))  # noqa: E731
     try:
         futures: dict[Future, int] = {}
         for i, task in tasks.items():
-            if isinstance(ex, _InlineExecutor):
-                bars.set_stage_counts(_stage_counts(progress_dir, done_stages))
             futures[ex.submit(_run_set, task)] = i
         pending = set(futures)
         while pending:
@@ -430,6 +437,7 @@ def run_batch(
             bars.finished(len(outcomes))
             bars.set_stage_counts(_stage_counts(progress_dir, done_stages))
     finally:
+        _inline_hook = None
         bars.close()
         if own:
             ex.shutdown(wait=True, cancel_futures=True)
@@ -499,7 +507,7 @@ def summary_table(summary: BatchSummary):  # noqa: ANN201 - rich.table.Table, im
     has_fine = any(isinstance(o.accuracy.get("fine"), dict) for o in summary.sets)
     t = Table(title=f"batch: {len(summary.sets)} sets, {summary.n_ok} ok, {summary.n_skipped} skipped, "
                     f"{summary.n_failed} failed, {summary.wall_s:.1f} s (errors vs truth in mm; cover = "
-                    "share of the truth seam within 1 mm; times in s, the coarse stage in ms)", title_justify="left", caption_justify="left")
+                    "share of the truth seam within 1 mm; coarse = segment + seam points + path)", title_justify="left", caption_justify="left")
     t.add_column("set", overflow="fold")
     t.add_column("status", no_wrap=True)
     t.add_column("RMSE x y z", justify="right", no_wrap=True)
@@ -507,8 +515,8 @@ def summary_table(summary: BatchSummary):  # noqa: ANN201 - rich.table.Table, im
     t.add_column("cover", justify="right", no_wrap=True)
     if has_fine:
         t.add_column("fine RMSE x y z", justify="right", no_wrap=True)
-    for col in ("decode", "coarse", "total", "wall"):
-        t.add_column(col, justify="right")
+    for col in ("decode\ns", "coarse\nms", "wall\ns"):
+        t.add_column(col, justify="right", min_width=6 if col != "wall\ns" else 4)
 
     def num(v: object, fmt: str, scale: float = 1.0) -> str:
         return format(float(v) * scale, fmt) if isinstance(v, (int, float)) else "-"
@@ -522,11 +530,11 @@ def summary_table(summary: BatchSummary):  # noqa: ANN201 - rich.table.Table, im
         status = {"ok": "[green]ok[/]", "skipped": "[cyan]skipped[/]", "failed": "[red]failed[/]"}[o.status]
         mx = [_acc(o, "coarse", "max_mm", a) for a in range(3)]
         row = [o.name, status, trip(o, "coarse"), "-" if None in mx else f"{max(mx):.3f}",  # type: ignore[type-var]
-               num(_acc(o, "coarse", "completeness"), ".1%")]
+               num(_acc(o, "coarse", "completeness"), ".0%")]
         if has_fine:
             row.append(trip(o, "fine"))
         tm = o.timings_s
-        row += [num(tm.get("decode"), ".2f"), num(tm.get("coarse"), ".0f", 1000.0), num(tm.get("total"), ".2f"),
+        row += [num(tm.get("decode"), ".1f"), num(tm.get("coarse"), ".0f", 1000.0),
                 f"{o.wall_s:.1f}" if o.status != "skipped" else "-"]
         t.add_row(*row)
         if o.status == "failed":
