@@ -282,3 +282,33 @@ def test_view_command_rejects_a_folder_without_results(tmp_path):
     res = subprocess.run([sys.executable, "-m", "globallocal.cli", "view", str(tmp_path), "--port", "0"],
                          capture_output=True, text=True, cwd=ROOT)
     assert res.returncode == 2 and "holds no complete results folder" in res.stderr
+
+
+def test_a_real_capture_without_truth(sample_results, tmp_path):
+    import json
+
+    d = tmp_path / "real"
+    shutil.copytree(sample_results / "zigzag", d)
+    (d / "truth_seam.csv").unlink()
+    report = json.loads((d / "report.json").read_text())
+    report.update(capture_dir=None, accuracy={})
+    (d / "report.json").write_text(json.dumps(report))
+    app = ViewerApp(d, port=0, max_points=20_000)
+    try:
+        scene = app.server.scene
+        assert app.set_names == ["real"]
+        for name in ("/part", "/paths/truth", "/errors/coarse"):
+            assert scene.get_handle_by_name(name) is None, name
+        coarse = scene.get_handle_by_name("/paths/coarse")
+        assert np.all(coarse.colors == np.array(viewer_app.PATH_COLORS["coarse"], np.uint8))
+        assert "error" not in app.select_pose(3)
+        app.gui_ratio.value = 0.9
+        assert app.wait_idle(60) and app.last_error is None
+
+        class Click:  # what viser passes when a frame of the batched axes is clicked
+            instance_index = 7
+
+        app._on_pose_click(Click())
+        assert app.selected_pose == 7 and "pose 7" in app.gui_station.content
+    finally:
+        app.stop()

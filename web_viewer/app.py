@@ -629,6 +629,10 @@ class ViewerApp:
         crow = ", ".join(f"{k.replace('_', ' ')} {counts[k]}" for k in keys if k in counts)
         warn = "<br>".join(f"&#9888; {w}" for w in res.report.get("warnings", []))
         n_cloud = len(self._cloud_idx)
+        m = (self.coarse.info.get("m") if self.coarse is not None else None) or res.report.get("path", {}).get(
+            "smoothing_m")
+        ratio = self.gui_ratio.value
         note = (f"<small>{res.name}: {res.report.get('workpiece', '?')}, cloud {len(res.points_base)} points"
-                f"{f' (showing {n_cloud})' if n_cloud < len(res.points_base) else ''}; {crow}</small>")
+                f"{f' (showing {n_cloud})' if n_cloud < len(res.points_base) else ''}; {crow}; "
+                f"coarse path: ratio {ratio:.2f}, m {_fmt(m, 4)}</small>")
         self.gui_table.content = "\n".join([note, "", *rows, "", *trows, "", f"<small>{warn}</small>" if warn else ""])
