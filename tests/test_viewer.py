@@ -312,3 +312,15 @@ def test_a_real_capture_without_truth(sample_results, tmp_path):
         assert app.selected_pose == 7 and "pose 7" in app.gui_station.content
     finally:
         app.stop()
+
+
+def test_rerun_at_the_saved_settings_reproduces_the_pipeline_path(sample_results):
+    from globallocal.metrics import rms_between_paths
+    from web_viewer.stages import recompute_coarse
+
+    res = load_result_set(sample_results / "zigzag")
+    path, labels = recompute_coarse(points_base=res.points_base, labels=res.labels, plane=res.plane,
+                                    config=res.config, depth_ratio=res.config.seam.depth_ratio,
+                                    smoothing=res.config.path.smoothing, joint=res.joint, plane2=res.plane2)
+    assert rms_between_paths(path.points_base, res.coarse.points_base) < 0.01, "the viewer's re-run drifted"
+    assert abs(int((labels == LABEL_SEAM).sum()) - int((res.labels == LABEL_SEAM).sum())) <= 0.01 * len(labels)
