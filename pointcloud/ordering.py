@@ -78,7 +78,7 @@ def _tangents(nodes: np.ndarray) -> np.ndarray:
 def _project(points: np.ndarray, nodes: np.ndarray, s: np.ndarray,
              normal: np.ndarray | None) -> tuple[np.ndarray, np.ndarray]:
     if normal is not None:
-        points = points - np.outer(points @ normal, normal)
+        points = points - np.outer(np.einsum("ij,j->i", points, normal), normal)
     K = len(nodes)
     _, i = cKDTree(nodes).query(points, k=1)
     seg_dir = np.diff(nodes, axis=0)
@@ -164,7 +164,7 @@ def order_points(
     if normal is not None:
         nrm = np.asarray(normal, np.float64)
         nrm = nrm / np.linalg.norm(nrm)
-        Q = P - np.outer(P @ nrm, nrm)
+        Q = P - np.outer(np.einsum("ij,j->i", P, nrm), nrm)
     cell = np.floor(Q / cell_mm).astype(np.int64)
     cell -= cell.min(axis=0)
     dims = cell.max(axis=0) + 1

@@ -210,7 +210,7 @@ def grid_normals(points: np.ndarray, neighbors: np.ndarray, up: np.ndarray) -> n
     norm = np.linalg.norm(n, axis=1)
     ok = ok_u & ok_v & (norm > 1e-12)
     n = np.where(ok[:, None], n / np.maximum(norm, 1e-12)[:, None], 0.0)
-    flip = n @ np.asarray(up, np.float64) < 0
+    flip = np.einsum("ij,j->i", n, np.asarray(up, np.float64)) < 0
     n[flip] *= -1
     return n.astype(np.float32)
 
@@ -279,8 +279,9 @@ def preprocess_cloud(
     stride = 1
     if grid_step_mm > 0 and np.isfinite(footprint) and footprint > 0:
         stride = max(1, int(round(grid_step_mm / footprint)))
-    u_all, v_all = pix_all % w, pix_all // w
-    on_grid = np.flatnonzero((u_all % stride == 0) & (v_all % stride == 0))
+    on_table = np.zeros((h, w), bool)
+    on_table[::stride, ::stride] = True
+    on_grid = np.flatnonzero(on_table.ravel()[pix_all])  # one gather instead of modulo arithmetic
     gw, gh = (w + stride - 1) // stride, (h + stride - 1) // stride
     pts = pts_all[on_grid]
     keep = crop_mask(pts, crop_min_mm, crop_max_mm)
@@ -295,7 +296,7 @@ def preprocess_cloud(
         sel = sel[voxel_representatives(pts_all[sel], voxel_mm)]
     p = pts_all[sel]
     cam = cam_all[sel]
-    gu, gv = u_all[sel] // stride, v_all[sel] // stride
+    gu, gv = (pix_all[sel] % w) // stride, (pix_all[sel] // w) // stride
     nb = grid_neighbors(cam, gu, gv, gw, gh)
     if outlier_method == "grid":
         inl, _ = grid_outlier_mask(p, nb, k=outlier_k, std_ratio=outlier_std, floor_ratio=outlier_floor)
@@ -311,7 +312,7 @@ def preprocess_cloud(
         raise CloudTooSmallError(f"only {len(sel_in)} points left after outlier removal; at least {min_points} are needed")
     # normals over two grid steps on the filtered grid (outliers no longer bend them)
     cam_in = cam_all[sel_in]
-    gu_in, gv_in = u_all[sel_in] // stride, v_all[sel_in] // stride
+    gu_in, gv_in = (pix_all[sel_in] % w) // stride, (pix_all[sel_in] // w) // stride
     nb2 = grid_neighbors(cam_in, gu_in, gv_in, gw, gh, radius=2)
     normals = grid_normals(pts_all[sel_in], nb2, up_v)
     grid_kept = np.zeros(len(on_grid), bool)

@@ -239,7 +239,7 @@ def _butt_seam(P: np.ndarray, labels: np.ndarray, normals: np.ndarray | None, pl
     gi = np.flatnonzero((labels == LABEL_GROOVE) | (labels == LABEL_SEAM))
     if len(gi) < 20:
         raise NoGrooveError(f"no groove: {len(gi)} groove points in the segmentation (need 20)")
-    d_all = -(P[gi] @ n + plane[3])
+    d_all = -(np.einsum("ij,j->i", P[gi], n) + plane[3])
     h_glob = float(np.percentile(d_all, kw["hmax_percentile"]))
     # only the lower part of the groove can pass the rule (local h_max >= 0.65 of the global one)
     low = d_all >= 0.6 * h_glob
@@ -255,7 +255,7 @@ def _butt_seam(P: np.ndarray, labels: np.ndarray, normals: np.ndarray | None, pl
     if normals is not None and kw["steep_angle_deg"] is not None:
         nr = np.asarray(normals, np.float64)[gi]
         cos_steep = math.cos(math.radians(kw["steep_angle_deg"]))
-        use &= (np.abs(nr @ n) >= cos_steep) | (np.linalg.norm(nr, axis=1) < 0.5)
+        use &= (np.abs(np.einsum("ij,j->i", nr, n)) >= cos_steep) | (np.linalg.norm(nr, axis=1) < 0.5)
     t_lo = float(t[use].min()) if use.any() else 0.0
     b = np.floor((t - t_lo) / kw["bin_mm"]).astype(np.int64)
     use &= b >= 0

@@ -83,7 +83,8 @@ def check_plane(plane: object, *, name: str = "plane") -> np.ndarray:
 
 def signed_distance(points: np.ndarray, plane: np.ndarray) -> np.ndarray:
     """(N,) signed distance to the plane, mm (positive on the normal's side)."""
-    return points @ plane[:3] + plane[3]
+    # einsum: a matrix-vector product goes through a slow threaded gemv here
+    return np.einsum("ij,j->i", points, plane[:3]) + plane[3]
 
 
 def ransac_iterations(inlier_ratio: float, probability: float, sample: int = 3) -> int:
@@ -94,8 +95,7 @@ def ransac_iterations(inlier_ratio: float, probability: float, sample: int = 3) 
 
 def _lsq_plane(points: np.ndarray, up: np.ndarray) -> np.ndarray:
     c = points.mean(axis=0)
-    q = points - c
-    cov = q.T @ q
+    cov = points.T @ points / len(points) - np.outer(c, c)  # no centred copy (float64: exact enough)
     _, vec = np.linalg.eigh(cov)
     n = vec[:, 0]
     if n @ up < 0:
@@ -279,7 +279,7 @@ def plane_intersection(p1: np.ndarray, p2: np.ndarray) -> tuple[np.ndarray, np.n
 def line_distance(points: np.ndarray, origin: np.ndarray, direction: np.ndarray) -> np.ndarray:
     """(N,) distance of points to a line, mm."""
     q = points - origin
-    return np.linalg.norm(q - np.outer(q @ direction, direction), axis=1)
+    return np.linalg.norm(q - np.outer(np.einsum("ij,j->i", q, direction), direction), axis=1)
 
 
 def segment_cloud(
@@ -290,8 +290,8 @@ def segment_cloud(
     plane_inlier_mm: float = 0.3,
     ransac_probability: float = 0.9999,
     ransac_max_iterations: int = 1000,
-    ransac_sample: int = 30000,
-    ransac_score_points: int = 5000,
+    ransac_sample: int = 15000,
+    ransac_score_points: int = 2000,
     min_plane_fraction: float = 0.08,
     max_planes: int = 4,
     table_margin_mm: float = 2.0,
@@ -366,7 +366,7 @@ def segment_cloud(
             break  # no room for another dominant plane
         pm = fit_plane_ransac(
             S[idx], inlier_mm=plane_inlier_mm, seed=seed + 7919 * k, probability=ransac_probability,
-            max_iterations=ransac_max_iterations, sample_size=ransac_score_points, up=up_v,
+            max_iterations=ransac_max_iterations, sample_size=ransac_score_points, refine_iterations=1, up=up_v,
         )
         s_all = signed_distance(S, pm.plane)
         inl = (np.abs(s_all) <= plane_inlier_mm) & remaining
