@@ -17,7 +17,15 @@ stripe), unless ``--sets DIR`` already holds it, runs every calibration step
 * hand-eye ``T_flange_cam0`` (mm, deg) per method, and ``T_base_cam0``;
 * line laser: camera intrinsics, light-plane normal (deg) and offset ``C`` (mm),
   laser hand-eye (mm, deg);
-* reprojection RMS of every device (px), and the run times.
+* reprojection RMS of every device (px), and the run times;
+* with ``--fine WORKPIECE``: the pipeline's coarse stage and the line-laser fine
+  stage (``globallocal.refine.refine_path``) on a scan of that workpiece, once
+  with the true calibration (rig and laser sensor) and once with the estimated
+  ``calibration.yaml`` and ``laser_calibration.yaml``; the distance of the
+  estimated-calibration fine path to the truth-calibration fine path (RMS, max)
+  and both against the truth seam. The same simulated scanner renders both runs
+  (the robot moves by the calibration it is given), so the difference includes
+  the fine stage's own frame-to-frame noise.
 
 Each figure is printed next to the issue's target with PASS / FAIL; ``--json``
 writes them all. The set is written under ``--sets`` (default: a temporary
@@ -55,7 +63,54 @@ TARGETS = {
     "cam0 reprojection RMS px": (0.3, "<="), "cam1 reprojection RMS px": (0.3, "<="),
     "stereo reprojection RMS px": (0.3, "<="), "projector reprojection RMS px": (0.3, "<="),
     "laser camera reprojection RMS px": (0.3, "<="),
+    "fine path: estimated vs truth calibration, max mm": (0.05, "<="),
 }
+
+
+def fine_path_check(profile: str, calib_dir: Path, workpiece: str, seed: int) -> dict:
+    """Coarse + fine stage with the true and with the estimated calibration (see the module doc)."""
+    from dataclasses import replace
+
+    import numpy as np
+    from scipy.spatial import cKDTree
+
+    from globallocal.config import PipelineConfig, SimulateConfig
+    from globallocal.metrics import path_accuracy
+    from globallocal.pipeline import decode_cloud, run_cloud
+    from globallocal.refine import refine_path, simulated_scanner_for
+    from globallocal.simulate import simulate_capture
+    from structured_light.calibration import read_calibration
+    from structured_light.laser import read_laser_calibration
+
+    def dense(P: np.ndarray, step: float = 0.005) -> np.ndarray:
+        s = np.r_[0.0, np.cumsum(np.linalg.norm(np.diff(P, axis=0), axis=1))]
+        g = np.arange(0.0, s[-1], step)
+        return np.stack([np.interp(g, s, P[:, k]) for k in range(3)], axis=1)
+
+    def dist(A: np.ndarray, B: np.ndarray) -> np.ndarray:
+        return cKDTree(dense(B)).query(A)[0]
+
+    cap, _ = simulate_capture(SimulateConfig(workpiece=workpiece, profile=profile, seed=seed))
+    cfg = PipelineConfig()
+    cap_est = replace(cap, calibration=read_calibration(calib_dir / "calibration.yaml"))
+    _, coarse_t = run_cloud(decode_cloud(cap, cfg), cfg, None, truth=cap.truth)
+    _, coarse_e = run_cloud(decode_cloud(cap_est, cfg), cfg, None, truth=cap.truth)
+    scanner = simulated_scanner_for(cap, cfg.refine)
+    fine_t, _ = refine_path(coarse_t.path, scanner, cfg_section=cfg.refine)
+    fine_e, _ = refine_path(coarse_e.path, scanner, cfg_section=cfg.refine,
+                            sensor=read_laser_calibration(calib_dir / "laser_calibration.yaml"))
+    dc = dist(coarse_e.path.points_base, coarse_t.path.points_base)
+    df = dist(fine_e.points_base, fine_t.points_base)
+    acc_t = path_accuracy(fine_t.points_base, cap.truth.seam_base)
+    acc_e = path_accuracy(fine_e.points_base, cap.truth.seam_base)
+    return {
+        "coarse path: estimated vs truth calibration, RMS mm": float(np.sqrt(np.mean(dc**2))),
+        "coarse path: estimated vs truth calibration, max mm": float(dc.max()),
+        "fine path: estimated vs truth calibration, RMS mm": float(np.sqrt(np.mean(df**2))),
+        "fine path: estimated vs truth calibration, max mm": float(df.max()),
+        "fine path (truth calibration) vs truth seam, RMS 3D mm": acc_t["rmse_3d_mm"],
+        "fine path (estimated calibration) vs truth seam, RMS 3D mm": acc_e["rmse_3d_mm"],
+    }
 
 
 def _passes(value: float, target: float, how: str) -> bool:
@@ -75,6 +130,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--sets", type=Path, default=None, help="folder for the set (reused when present)")
     ap.add_argument("--json", type=Path, default=None)
     ap.add_argument("--keep", action="store_true", help="keep the temporary set")
+    ap.add_argument("--fine", default=None, metavar="WORKPIECE",
+                    help="also run coarse + fine stage on WORKPIECE with the true and the estimated calibration")
     args = ap.parse_args(argv)
     logging.basicConfig(level=logging.WARNING, format="%(levelname)s %(name)s: %(message)s")
 
@@ -151,6 +208,10 @@ def main(argv: list[str] | None = None) -> int:
             fig["laser hand-eye translation error mm"] = tl[key]["translation_mm"]
             fig["laser hand-eye rotation error deg"] = tl[key]["rotation_deg"]
             fig["laser camera reprojection RMS px"] = results["laser"].camera.rms_px
+        if args.fine:
+            t0 = time.perf_counter()
+            fig.update(fine_path_check(args.profile, out, args.fine, args.seed))
+            times["fine_check_s"] = time.perf_counter() - t0
         print(f"# calibration benchmark: {args.profile} profile, {args.noise} noise, seed {args.seed}, "
               f"{args.views} views ({args.coded} coded), {args.laser_views} laser views")
         print()

@@ -182,8 +182,15 @@ def _fields_from_rig(calib) -> dict:  # noqa: ANN001 - RigCalibration
 
 
 def fingerprint(cset: CalibrationSet) -> str:
-    """SHA-1 of the set's manifest (identifies the captures a result came from)."""
-    return hashlib.sha1((cset.folder / "manifest.json").read_bytes()).hexdigest()
+    """SHA-1 of the set's manifest and the size and time of its board images (identifies the captures)."""
+    h = hashlib.sha1((cset.folder / "manifest.json").read_bytes())
+    first = cset.manifest["patterns"][0]["file"]
+    files = [cset.folder / v.folder / c / first for v in cset.views for c in v.frames]
+    files += [cset.folder / v.folder / "laser_cam" / f for v in cset.laser_views for f in (v.board_file, v.stripe_file)]
+    for f in files:
+        st = f.stat()
+        h.update(f"{f.relative_to(cset.folder)}:{st.st_size}:{st.st_mtime_ns};".encode())
+    return h.hexdigest()
 
 
 # ---------------------------------------------------------------- detection

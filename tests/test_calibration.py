@@ -176,6 +176,20 @@ def test_cli_calibrate_cameras_and_bad_input(calib_set, tmp_path):
     assert len(r.output.strip().splitlines()) <= 3
 
 
+def test_cli_simulate_calibration_writes_a_calibration_set(tmp_path):
+    out = tmp_path / "sim"
+    r = runner.invoke(app, ["simulate-calibration", "--profile", "test", "--views", "3", "--coded", "1",
+                            "--seed", "4", "--out", str(out)])
+    assert r.exit_code == 0, r.output
+    cset = read_calibration_set(out)
+    assert cset.manifest["kind"] == "calibration" and len(cset.views) == 3 and len(cset.coded_views) == 1
+    assert cset.views[0].frames == {"cam0": len(cset.patterns), "cam1": len(cset.patterns)}
+    assert cset.views[1].frames == {"cam0": 1, "cam1": 1}
+    np.testing.assert_allclose(cset.truth["calibration"].cam0.K, TRUE.cam0.K)
+    r = runner.invoke(app, ["simulate-calibration", "--views", "3", "--coded", "0", "--out", str(out)])
+    assert r.exit_code == 2 and "--force" in r.output
+
+
 def read_calibration_fields_ok(out) -> bool:
     f = cal.read_calibration_fields(out / "calibration.yaml")
     return all(k in f for k in ("K0", "D0", "K1", "D1", "R", "T"))
