@@ -179,9 +179,12 @@ class ViewerApp:
         self.port = int(self.server.get_port())
         self.server.scene.set_up_direction("+z")
         self.server.gui.configure_theme(control_width="large", dark_mode=False, show_logo=False)
-        self._build_gui()
-        self._load(self.set_paths[0].name)
-        self._status("ready")
+        try:
+            self._build_gui()
+            self._load_first()
+        except BaseException:
+            self.stop()  # no server left behind when no set can be shown
+            raise
 
     # ------------------------------------------------------------- basics
     @property
@@ -334,6 +337,21 @@ class ViewerApp:
         self._status(f"exported {name} ({len(data)} bytes)")
 
     # -------------------------------------------------------------- loading
+    def _load_first(self) -> None:
+        """Show the first set that loads; the others' errors are logged and shown."""
+        errors = []
+        for name in self.set_names:
+            try:
+                self._load(name)
+            except ValueError as exc:
+                log.warning("cannot show %s: %s", name, exc)
+                errors.append(f"{name}: {exc}")
+                continue
+            self._set_quietly(self.gui_set, name)
+            self._status("ready" if not errors else "**cannot show** " + "; ".join(errors))
+            return
+        raise ValueError(errors[0] if len(errors) == 1 else "no set can be shown: " + "; ".join(errors))
+
     def _load(self, name: str) -> None:
         t0 = time.perf_counter()
         path = next(p for p in self.set_paths if p.name == name)
