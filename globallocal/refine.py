@@ -294,10 +294,15 @@ def _end_estimate(meas: list[FrameMeasurement], masses: list[float], kinds: list
         return None
     usable = np.isfinite(s) & ~np.array(["glare" in m.flags for m in meas])
     f = np.where(ok, mass / ref, 0.0)
-    idx = np.flatnonzero(usable)
+    # frames near this end only, walked from the inside outward
+    if side == "start":
+        near = usable & (s <= s[ref_idx[-1]])
+    else:
+        near = usable & (s >= s[ref_idx[0]])
+    idx = np.flatnonzero(near)
     order = idx[np.argsort(s[idx])]
     if side == "start":
-        order = order[::-1]  # from inside outward
+        order = order[::-1]
     seq_s, seq_f = s[order], f[order]
     # outermost frame still on the part, then the next one outward
     inner = np.flatnonzero(seq_f >= 0.5)
@@ -311,7 +316,9 @@ def _end_estimate(meas: list[FrameMeasurement], masses: list[float], kinds: list
         return None
     s_in, s_out = float(seq_s[k]), float(seq_s[k + 1])
     sign = 1.0 if side == "end" else -1.0
-    tr = (seq_f > 0.4) & (seq_f < 0.95) & (np.abs(seq_s - 0.5 * (s_in + s_out)) <= abs(s_out - s_in) + 0.5)
+    # transition frames: clearly dimmed (mass fluctuates by ~10 % inside), next to the bracket
+    reach = abs(s_out - s_in) + 3.0 * sigma_mm
+    tr = (seq_f > 0.3) & (seq_f < 0.85) & (np.abs(seq_s - 0.5 * (s_in + s_out)) <= reach)
     if tr.any():
         est = seq_s[tr] + sign * sigma_mm * norm.ppf(np.clip(seq_f[tr], 1e-3, 1 - 1e-3))
         return {"s_edge": float(np.mean(est)), "s_in": s_in, "s_out": s_out, "transition": True,

@@ -26,8 +26,14 @@ Steps:
    available, else the coarse ones), confidence, and the groove geometry
    (median over neighbouring frames).
 
-The coarse stage's spline helpers (``pointcloud/path.py``) did not exist when
-this was written; the spline and corner handling here are this module's own.
+Reused from the coarse stage (``pointcloud/path.py``): the paper's smoothing
+weight (``paper_smoothing``, ``smoothing_lambda``) and the corner detector
+(``detect_corners``, with legs sized for 2 mm station spacing). This module adds
+what the rescan needs on top: frame selection, the coarse arc-length parameter
+(so end-search frames beyond the coarse ends order correctly), a corner-tolerant
+outlier pre-pass, a fallback corner search at the coarse path's corners when
+frames around a corner were lost (welding noise), measured seam ends, and the
+resampling on the coarse path's grid.
 """
 
 from __future__ import annotations
@@ -39,6 +45,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.interpolate import make_smoothing_spline
 
+from pointcloud.path import detect_corners, paper_smoothing, smoothing_lambda
 from pointcloud.types import SeamPath
 
 log = logging.getLogger(__name__)
@@ -145,11 +152,6 @@ def _closest_between_lines(c1, d1, c2, d2) -> np.ndarray:
     return 0.5 * ((c1 + t1 * d1) + (c2 + t2 * d2))
 
 
-def paper_smoothing(h: float) -> float:
-    """Seed 002 eq. 5: ``m = 1/(1 + h^3/6)`` as scipy's penalty ``lam = (1 - m)/m = h^3/6``."""
-    return float(h**3 / 6.0)
-
-
 def _smooth_fit(s: np.ndarray, P: np.ndarray, w: np.ndarray, lam: float):
     """Per-axis smoothing splines of ``P(s)``; returns a callable (M,) -> (M, 3)."""
     if len(s) < 5:
@@ -192,6 +194,23 @@ def _robust_reject(s: np.ndarray, P: np.ndarray, cfg: FusionConfig) -> np.ndarra
         return keep
     thr = max(cfg.outlier_mm, cfg.outlier_sigmas * 1.4826 * float(np.median(fin)))
     return ~(res > thr)
+
+
+def _corners(s: np.ndarray, P: np.ndarray, cfg: FusionConfig, hints: np.ndarray) -> list:
+    """Corners as ``(s_corner, point)``: the coarse stage's detector, plus the split
+    search (:func:`_detect_corners`) at coarse-path corners it did not find."""
+    found: list = []
+    if len(s) >= 5:
+        ct, cp = detect_corners(P, s, angle_deg=cfg.corner_angle_deg, scale_mm=3.0,
+                                fit_mm=max(cfg.corner_window_mm, 14.0), exclude_mm=0.5)
+        found = [(float(t), np.asarray(p)) for t, p in zip(ct, cp, strict=True)]
+    missing = [hh for hh in np.asarray(hints, dtype=np.float64)
+               if not any(abs(c[0] - hh) < 6.0 for c in found)]
+    if missing:
+        extra = [c for c in _detect_corners(s, P, cfg, np.asarray(missing))
+                 if any(abs(c[0] - hh) < 6.0 for hh in missing) and not any(abs(c[0] - f[0]) < 4.0 for f in found)]
+        found = sorted(found + extra, key=lambda c: c[0])
+    return found
 
 
 def _detect_corners(s: np.ndarray, P: np.ndarray, cfg: FusionConfig, hints: np.ndarray) -> list:
@@ -448,9 +467,9 @@ def fuse_seam_points(
     pre = _robust_reject(s, P, cfg)
     outl = list(order[~pre])
     order, s, P = order[pre], s[pre], P[pre]
-    corners = _detect_corners(s, P, cfg, hints)
+    corners = _corners(s, P, cfg, hints)
     h = float(np.mean(np.diff(s))) if len(s) > 1 else 1.0
-    lam = cfg.smoothing if cfg.smoothing is not None else paper_smoothing(h)
+    lam = cfg.smoothing if cfg.smoothing is not None else smoothing_lambda(paper_smoothing(h))
     # pieces between corners; the corner point joins both
     cuts = [c[0] for c in corners]
     bounds = [-np.inf, *cuts, np.inf]

@@ -69,6 +69,9 @@ from structured_light.stripe import StripeConfig, StripeResult
 log = logging.getLogger(__name__)
 
 LASER_SCAN_FORMAT = "globallocal-laser-scan"
+#: The simulated sheet: this many parallel fans spread over +-SHEET_SPAN sigmas.
+SHEET_PLANES = 5
+SHEET_SPAN = 2.0
 LASER_SCAN_VERSION = 1
 LASER_CALIBRATION_FILE = "laser_calibration.yaml"
 
@@ -921,23 +924,34 @@ class SimulatedLaserScanner(LaserScanner):
         wn = self.welding
         if wn is not None:
             haze_att = (1.0 - wn.haze_attenuation * _smooth_field(rng, (H, W), 6)).astype(np.float32)
-        P, m, ok, lab = self._hits(o, dirs)
         splats_u, splats_v, splats_w = [], [], []
+        # the sheet's thickness: SHEET_PLANES parallel fans across it (one batched
+        # cast), each splatting its slice of the Gaussian profile from its own
+        # hits, so the stripe fades where the sheet slides off an edge
+        sig = sensor.sheet_sigma_mm
+        width = 6.0 / SHEET_PLANES
+        zp = -3.0 + width * (np.arange(SHEET_PLANES) + 0.5)
+        z0 = np.repeat(zp, len(dirs))
+        D_all = np.tile(dirs, (SHEET_PLANES, 1))
+        O_all = o[None, :] + (z0 * sig)[:, None] * yL[None, :]
+        P, m, ok, lab = self._hits_from(O_all, D_all, refine=True)
         if ok.any():
             w_ray = w0 * np.ones(int(ok.sum()))
-            pu, pv, wts = self._shade_and_splat(cam_b, P[ok], m[ok], lab[ok], -dirs[ok], yL, w_ray, rng, primary=True)
+            pu, pv, wts = self._shade_and_splat(cam_b, P[ok], m[ok], lab[ok], -D_all[ok], yL, w_ray, rng,
+                                                primary=True, z_plane=z0[ok], width=width)
             splats_u.append(pu)
             splats_v.append(pv)
             splats_w.append(wts)
             if nz.interreflection > 0 and nz.specular > 0:
-                d_in = dirs[ok]
+                d_in = D_all[ok]
                 mm = m[ok]
                 r = d_in - 2.0 * np.einsum("ij,ij->i", d_in, mm)[:, None] * mm
                 P2, m2, ok2, lab2 = self._hits_from(P[ok] + mm * 0.02, r)
                 if ok2.any():
                     refl = nz.interreflection * nz.specular * np.ones(int(ok2.sum()))
                     pu, pv, wts = self._shade_and_splat(cam_b, P2[ok2], m2[ok2], lab2[ok2], -r[ok2], yL,
-                                                        w0 * refl, rng, primary=False)
+                                                        w0 * refl, rng, primary=False, z_plane=z0[ok][ok2],
+                                                        width=width)
                     splats_u.append(pu)
                     splats_v.append(pv)
                     splats_w.append(wts)
@@ -995,20 +1009,30 @@ class SimulatedLaserScanner(LaserScanner):
         lab = np.where(hit, self.caster.labels[np.maximum(face, 0)], -1)
         return P, m, hit, lab
 
-    def _hits_from(self, origins: np.ndarray, dirs: np.ndarray):
+    def _hits_from(self, origins: np.ndarray, dirs: np.ndarray, *, refine: bool = False):
+        """Cast rays with per-ray origins; ``refine`` re-intersects hits in float64 with
+        their triangle's plane (as :meth:`SceneCaster.cast` does)."""
+        from structured_light._open3d import o3d
+
         n = len(origins)
         rays = np.empty((n, 6), np.float32)
         rays[:, :3] = origins
         rays[:, 3:] = dirs
-        from structured_light._open3d import o3d
-
         ans = self.caster.scene.cast_rays(o3d.core.Tensor(rays))
         face = ans["primitive_ids"].numpy().astype(np.int64)
         hit = face != np.iinfo(np.uint32).max
         face = np.where(hit, face, -1)
         t = ans["t_hit"].numpy().astype(np.float64)
-        t = np.where(hit & (t < 500.0), t, 0.0)
-        hit &= t > 0
+        t = np.where(hit & np.isfinite(t), t, 0.0)
+        if refine and hit.any():
+            fh = face[hit]
+            nrm = self.caster.face_normals[fh]
+            d = dirs[hit]
+            den = np.einsum("ij,ij->i", nrm, d)
+            t_ref = np.einsum("ij,ij->i", nrm, self.caster.face_v0[fh] - origins[hit]) / np.where(
+                np.abs(den) < 1e-12, 1e-12, den)
+            t[hit] = np.where(np.abs(t_ref - t[hit]) < 0.05, t_ref, t[hit])
+        hit &= (t > 0) & (t < 5000.0)
         P = origins + dirs * t[:, None]
         m = np.zeros_like(P)
         m[hit] = self.caster.face_normals[face[hit]]
@@ -1019,7 +1043,15 @@ class SimulatedLaserScanner(LaserScanner):
 
     def _shade_and_splat(self, cam_b: PinholeModel, P: np.ndarray, m: np.ndarray, lab: np.ndarray,
                          to_light: np.ndarray, yL: np.ndarray, w_ray: np.ndarray, rng: np.random.Generator,
-                         *, primary: bool):
+                         *, primary: bool, z_plane: np.ndarray | None = None, width: float = 6.0):
+        """Shade hits and splat the sheet's Gaussian profile around them.
+
+        Each hit belongs to the sheet plane at ``z_plane`` sigmas (per ray) and
+        splats the slice ``z_plane +- width/2`` of the profile (the whole profile
+        for ``width = 6`` and ``z_plane = 0``).
+        """
+        if z_plane is None:
+            z_plane = np.zeros(len(P))
         nz, sensor = self.noise, self._true
         W, H = cam_b.width, cam_b.height
         c = cam_b.center_base
@@ -1041,6 +1073,7 @@ class SimulatedLaserScanner(LaserScanner):
             return z, z, z
         P, m, lab, px, cos_v, vc = P[keep], m[keep], lab[keep], px[keep], cos_v[keep], vc[keep]
         w_ray, to_light, ym, dist_c = w_ray[keep], to_light[keep], ym[keep], dist_c[keep]
+        z_plane = np.asarray(z_plane, dtype=np.float64)[keep]
         # shading: Lambert toward the camera + Blinn-Phong
         alb = np.where(lab == 1, nz.albedo, nz.table_albedo)
         if nz.texture_contrast > 0:
@@ -1060,21 +1093,24 @@ class SimulatedLaserScanner(LaserScanner):
         a_img = (px2 - px) / eps  # px per mm of sheet offset
         alen = np.linalg.norm(a_img, axis=1)
         sig = sensor.sheet_sigma_mm
-        K = int(np.clip(math.ceil(6.0 * sig * float(np.percentile(alen, 95)) / 0.6) + 1, 7, 61)) | 1
-        z = np.linspace(-3.0, 3.0, K)
-        gk = np.exp(-0.5 * z * z)
-        gk /= gk.sum()
-        wts = (w_ray * g)[:, None] * gk[None, :]
+        # samples across this plane's slice of the profile, <= ~0.6 px apart
+        K_all = int(np.clip(math.ceil(6.0 * sig * float(np.percentile(alen, 95)) / 0.6) + 1, 7, 61))
+        Kp = max(2, int(math.ceil(K_all * width / 6.0)))
+        z = (np.arange(Kp) + 0.5) * (width / Kp) - 0.5 * width  # relative to the plane, sigmas
+        zabs = z_plane[:, None] + z[None, :]
+        gk = np.exp(-0.5 * zabs * zabs) * (width / Kp) / math.sqrt(2 * math.pi)
+        wts = (w_ray * g)[:, None] * gk
         if primary and nz.speckle_contrast > 0:
             wts = wts * _speckle(rng, wts.shape, nz.speckle_contrast, along_px=float(np.median(
                 np.linalg.norm(np.diff(px, axis=0), axis=1))) if len(px) > 1 else 0.5,
-                across_px=6.0 * sig * float(np.median(alen)) / (K - 1), grain_px=nz.speckle_grain_px)
+                across_px=width * sig * float(np.median(alen)) / Kp, grain_px=nz.speckle_grain_px)
         uu = px[:, 0:1] + (z * sig)[None, :] * a_img[:, 0:1]
         vv = px[:, 1:2] + (z * sig)[None, :] * a_img[:, 1:2]
         uu, vv, wts = uu.ravel(), vv.ravel(), wts.ravel()
         if primary and nz.glint_rate_per_mm > 0 and len(P) > 2:
             seg = np.linalg.norm(np.diff(P, axis=0), axis=1)
-            length = float(seg[seg < 1.0].sum())
+            n_planes = max(1, len(np.unique(np.round(z_plane, 6))))
+            length = float(seg[seg < 1.0].sum()) / n_planes
             ng = rng.poisson(nz.glint_rate_per_mm * length)
             if ng > 0:
                 gi = rng.integers(0, len(P), ng)

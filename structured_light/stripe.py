@@ -332,7 +332,7 @@ def _centre_line(img: np.ndarray, cfg: StripeConfig) -> _Centres | str:
             work[r_lim:] = 0
     colmax = work.max(axis=0)
     # eq. 6: row projection of grey values; v_c the row of the largest sum (eq. 8)
-    B_v = cv2.reduce(work, 1, cv2.REDUCE_SUM, dtype=cv2.CV_32S).ravel()
+    B_v = cv2.reduce(work, 1, cv2.REDUCE_SUM, dtype=cv2.CV_32S if work.dtype == np.uint8 else cv2.CV_64F).ravel()
     v_c = int(np.argmax(B_v)) * s
     # coarse trace: the (last) row of each column's maximum
     rows_d = np.arange(Hd, dtype=np.int16 if Hd < 32000 else np.int32)[:, None]
@@ -648,7 +648,11 @@ def _wall_end_px(c: _Centres, sel: np.ndarray, seg: StripeSegment, toward_right:
     vals = c.med[np.clip(rows - v0, 0, c.med.shape[0] - 1), (cols - u0)[None, :]].astype(np.float64)
     vals = np.where(okr, vals, np.nan)
     with np.errstate(all="ignore"):
-        bgc = np.fmin(np.nanmean(vals[:2], axis=0), np.nanmean(vals[-2:], axis=0))
+        fin = np.isfinite(vals)
+        v0_ = np.where(fin, vals, 0.0)
+        top2 = v0_[:2].sum(axis=0) / np.maximum(fin[:2].sum(axis=0), 1)
+        bot2 = v0_[-2:].sum(axis=0) / np.maximum(fin[-2:].sum(axis=0), 1)
+        bgc = np.minimum(top2, bot2)
         wgt = np.nan_to_num(np.maximum(vals - bgc[None, :], 0.0))
         mass = wgt.sum(axis=0)
         rr = np.arange(-hw, hw + 1, dtype=np.float64)[:, None]
