@@ -412,8 +412,10 @@ def _run_one(capture_dir: Path, out_dir: Path, cfg: PipelineConfig, *, force: bo
             if (out_dir / "report.json").is_file():
                 return "skipped", f"results exist in {out_dir} (--force to re-run)"
             raise UserError(f"output directory {out_dir} is not empty; pass --force to replace it")
-        steps = ("load", "decode", "preprocess", "segment", "seam_points", "path", "accuracy", "write")
-        with task(capture_dir.name, len(steps)) as adv:
+        from globallocal.pipeline import STEP_NAMES
+
+        n_steps = len(STEP_NAMES) - (0 if cfg.refine.enabled else 1)
+        with task(capture_dir.name, n_steps) as adv:
             report = run_capture(capture_dir, cfg, out_dir, progress=lambda name: adv(1))
     except (ValueError, UserError, OSError) as exc:
         return "failed", str(exc).splitlines()[0] if str(exc) else type(exc).__name__
@@ -431,13 +433,16 @@ def _summary_line(report: dict, out_dir: Path) -> str:
         f"{c.get('corners', 0)} corner(s); decode {t.get('decode', 0.0):.2f} s, "
         f"segment + seam points + path {1000 * t.get('coarse', 0.0):.0f} ms"
     )
-    acc = report.get("accuracy", {}).get("coarse")
-    if acc:
-        r = acc["rmse_mm"]
-        msg += (
-            f"; vs truth RMSE x/y/z {r[0]:.3f}/{r[1]:.3f}/{r[2]:.3f} mm, max {max(acc['max_mm']):.3f} mm, "
-            f"complete {100 * acc['completeness']:.1f} %"
-        )
+    for stage in ("coarse", "fine"):
+        acc = report.get("accuracy", {}).get(stage)
+        if acc:
+            r = acc["rmse_mm"]
+            msg += (
+                f"; {stage} vs truth RMSE x/y/z {r[0]:.3f}/{r[1]:.3f}/{r[2]:.3f} mm, max {max(acc['max_mm']):.3f} mm, "
+                f"complete {100 * acc['completeness']:.1f} %"
+            )
+    if not report.get("refined", False) and report.get("unrefined_reason"):
+        msg += f"; unrefined: {report['unrefined_reason']}"
     return f"{msg} -> {out_dir}"
 
 
@@ -458,8 +463,26 @@ def run(
     jobs: Annotated[
         int | None, typer.Option("--jobs", "-j", help="Worker processes; batch mode with a summary (docs/batch.md).")
     ] = None,
+    no_refine: Annotated[bool, typer.Option("--no-refine", help="Skip the line-laser fine stage.")] = False,
+    formats: Annotated[
+        list[str] | None,
+        typer.Option("--formats", "-f", help="Robot job formats to write: krl | rapid | jbi | ls | urscript | csv | json."),
+    ] = None,
+    passes: Annotated[bool, typer.Option("--passes", help="Plan multi-layer multi-pass beads (refined results).")] = False,
 ) -> None:
     cfg = _run_guarded(_load_config, config)
+    if no_refine:
+        cfg = cfg.updated("refine", enabled=False)
+    if formats:
+        from pose.jobspec import FORMATS
+
+        fm = [f for item in formats for f in item.split(",") if f]
+        bad = [f for f in fm if f not in FORMATS]
+        if bad:
+            _fail(f"unknown job format {bad[0]!r}; choose from {', '.join(FORMATS)}")
+        cfg = cfg.updated("export", formats=tuple(fm))
+    if passes:
+        cfg = cfg.updated("passes", enabled=True)
     if len(capture_dirs) > 1 or jobs is not None:
         _run_batch_cmd(list(capture_dirs), out, cfg, jobs=1 if jobs is None else jobs, force=force)
         return

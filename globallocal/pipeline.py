@@ -8,13 +8,15 @@
 4. ``segment``     RANSAC plate plane, backing table, groove (or fillet web);
 5. ``seam_points`` the local ``d >= 0.92 h_max`` rule, one seam point per section;
 6. ``path``        ordering and the smoothing-spline path, resampled every 1 mm;
-7. ``accuracy``    path against the truth seam, for synthetic sets;
-8. ``write``       the results folder, atomically.
+7. ``rescan``      local fine positioning: line-laser rescan along the coarse path
+                   and the fused fine path with groove geometry (``refine.enabled``);
+8. ``poses``       torch poses along the fine (else coarse) path;
+9. ``accuracy``    paths against the truth seam, for synthetic sets;
+10. ``write``      the results folder, atomically, with the job files
+                   (``export``) and the multi-pass plan (``passes``) when asked.
 
 Each step is timed (``report['timings_s'][step]``) and reported to ``progress``
-with its name when it ends. Later stages (line-laser refinement, torch poses,
-job export) go in as further steps between ``path`` and ``accuracy`` /
-``write``: add a ``with steps.step("name"):`` block to :func:`run_capture`.
+with its name when it ends.
 """
 
 from __future__ import annotations
@@ -47,12 +49,18 @@ from pointcloud.preprocess import PreparedCloud, preprocess_cloud
 from pointcloud.seam import SeamPoints, extract_seam_points
 from pointcloud.segmentation import segment_cloud
 from pointcloud.types import LABEL_GROOVE, LABEL_PLATE, LABEL_REJECTED, LABEL_SEAM, SeamPath, Segmentation
+from pose.export import export_job
+from pose.step import poses_from_config
+from pose.types import TorchPoses
 from structured_light.capture import CaptureSet, CaptureTruth
 from structured_light.cloud import DecodedCloud
 
 log = logging.getLogger(__name__)
 
 DECODER_MODULE = "structured_light.decode"
+
+#: The steps :func:`run_capture` reports, in order (``rescan`` only when refining).
+STEP_NAMES = ("load", "decode", "preprocess", "segment", "seam_points", "path", "rescan", "poses", "accuracy", "write")
 
 
 class PipelineError(ValueError):
@@ -226,6 +234,103 @@ def build_report(
     return report
 
 
+# ------------------------------------------------------------------ fine stage
+@dataclass(frozen=True)
+class FineResult:
+    """The line-laser stage's outcome.
+
+    Attributes:
+        path: The fine :class:`SeamPath` (``source='fine'``, with groove geometry),
+            or None when not refined.
+        stats: ``refine_path`` statistics (frames, rejected frames, stripe timing).
+        skipped: Why the coarse result stays unrefined (None when refined).
+    """
+
+    path: SeamPath | None
+    stats: dict = field(default_factory=dict)
+    skipped: str | None = None
+
+
+def fine_stage(coarse: SeamPath, capture: CaptureSet | None, config: PipelineConfig, steps: Steps) -> FineResult:
+    """Step 7: rescan the coarse path with the line laser (recorded or simulated).
+
+    Bad rescan input (a recorded folder with missing images, a light plane off the
+    camera, a coarse path too short to plan) does not fail the run: the coarse
+    result is kept and the report says why it is unrefined.
+    """
+    from globallocal.refine import refine_path, scanner_for
+
+    if not config.refine.enabled:
+        return FineResult(None, skipped="refinement switched off (--no-refine)")
+    if capture is None and not config.refine.scan_dir:
+        return FineResult(None, skipped="no capture set or recorded laser scan to refine with")
+    with steps.step("rescan"):
+        try:
+            scanner = scanner_for(capture, config.refine)
+            path, stats = refine_path(coarse, scanner, cfg_section=config.refine)
+        except ValueError as exc:
+            log.warning("fine stage skipped: %s", exc)
+            return FineResult(None, skipped=str(exc))
+    return FineResult(path, stats)
+
+
+def add_fine_report(report: dict, fine: FineResult, coarse: SeamPath, truth: CaptureTruth | None) -> None:
+    """Add ``refined``, ``accuracy.fine``, ``accuracy.fine_vs_coarse``, ``accuracy.groove`` and rescan timing."""
+    from globallocal.metrics import path_accuracy
+
+    report["refined"] = fine.path is not None
+    if fine.path is None:
+        report["unrefined_reason"] = fine.skipped
+        report["warnings"].append(f"unrefined: {fine.skipped}")
+        return
+    path, st = fine.path, fine.stats
+    report["rescan"] = {k: st.get(k) for k in ("frames_planned", "frames_scanned", "frames_used",
+                                                "frames_rejected_low_confidence", "frames_rejected_outlier",
+                                                "stripe_ms_median", "stripe_ms_max", "joint")}
+    report["timings_s"]["rescan_per_frame"] = (st.get("stripe_ms_median") or float("nan")) / 1000.0
+    # the paper's Table 2: coarse against the laser-refined path
+    report["accuracy"]["fine_vs_coarse"] = path_accuracy(coarse.points_base, path.points_base)
+    if truth is not None:
+        corners = path.points_base[path.corner_indices] if len(path.corner_indices) else np.zeros((0, 3))
+        report["accuracy"]["fine"] = path_accuracy(path.points_base, truth.seam_base, path_corners=corners,
+                                                   truth_corners=truth.corners_base)
+        report.setdefault("errors_along", {})["fine"] = _errors_along(path, truth)
+        groove_err = {}
+        for key in ("top_width_mm", "depth_mm", "angle_deg", "gap_mm"):
+            if key in path.groove and key in truth.groove:
+                meas = np.asarray(path.groove[key], np.float64)
+                ok = np.isfinite(meas)
+                if ok.any():
+                    groove_err[key] = float(np.median(np.abs(meas[ok] - float(np.median(truth.groove[key])))))
+        report["accuracy"]["groove"] = groove_err
+
+
+def write_jobs(folder: Path, poses: TorchPoses, *, fine: SeamPath | None, config: PipelineConfig, report: dict) -> None:
+    """``poses.json``, ``jobs/*`` and, when enabled and refined, ``passes.json`` + ``jobs/passes/*``."""
+    from pose.multipass import passes_and_jobs
+    from pose.step import export_options_from, write_poses_json
+
+    exp = config.export.model_dump()
+    name = str(exp.get("program_name", "SEAM"))
+    t0 = time.perf_counter()
+    write_poses_json(poses, folder / "poses.json", name=name, options=export_options_from(exp, "json"))
+    jobs = {f: export_job(poses, f, folder / "jobs", name=name, options=export_options_from(exp, f))
+            for f in config.export.formats}
+    report["timings_s"]["export"] = time.perf_counter() - t0
+    report["jobs"] = {f: [str(p.relative_to(folder)) for p in files] for f, files in jobs.items()}
+    if config.passes.enabled:
+        if fine is None:
+            report["warnings"].append("multi-pass planning needs the refined path: not planned")
+            return
+        t0 = time.perf_counter()
+        plan, _, pjobs = passes_and_jobs(fine, process=config.passes.process, pose=config.pose.model_dump(),
+                                         export=exp, results_dir=folder, formats=config.export.formats)
+        report["timings_s"]["passes"] = time.perf_counter() - t0
+        report["passes"] = {"layers": plan.n_layers, "beads": len(plan.beads),
+                            "beads_per_layer": plan.beads_per_layer(),
+                            "jobs": {f: [str(p.relative_to(folder)) for p in files] for f, files in pjobs.items()}}
+
+
 # ------------------------------------------------------------------ writing
 def _write_cloud(folder: Path, cloud: DecodedCloud, coarse: CoarseResult) -> None:
     """``cloud.ply`` (grid-sampled decoded cloud) and ``cloud_meta.npz`` (per point of the PLY)."""
@@ -273,8 +378,15 @@ def write_results(
     coarse: CoarseResult,
     truth: CaptureTruth | None,
     capture_dir: Path | None,
+    fine: SeamPath | None = None,
+    poses: TorchPoses | None = None,
 ) -> Path:
-    """Write the results folder atomically (temporary sibling folder renamed into place)."""
+    """Write the results folder atomically (temporary sibling folder renamed into place).
+
+    Job files (``export.formats``) and the multi-pass plan (``passes.enabled``,
+    refined results only) are written into the folder before ``report.json``; their
+    times go into ``report['timings_s']`` as ``export`` and ``passes``.
+    """
     from pointcloud.pathio import write_path_csv
 
     out_dir = Path(out_dir)
@@ -285,11 +397,15 @@ def write_results(
         (tmp / "config.json").write_text(config.to_json() + "\n")
         _write_cloud(tmp, cloud, coarse)
         write_path_csv(coarse.path, tmp / "coarse_path.csv")
+        if fine is not None:
+            write_path_csv(fine, tmp / "fine_path.csv")
         if truth is not None:
             _write_truth_seam(tmp, truth, capture_dir)
+        if poses is not None:
+            write_jobs(tmp, poses, fine=fine, config=config, report=report)
         write_json_atomic(tmp / "report.json", report)  # last: a folder without it is incomplete
-        for f in tmp.iterdir():
-            os.chmod(f, 0o644)
+        for f in tmp.rglob("*"):
+            os.chmod(f, 0o755 if f.is_dir() else 0o644)
         os.chmod(tmp, 0o755)
         replace_dir(tmp, out_dir)
     return out_dir
@@ -304,10 +420,11 @@ def run_cloud(
     truth: CaptureTruth | None = None,
     manifest: dict | None = None,
     capture_dir: str | os.PathLike | None = None,
+    capture: CaptureSet | None = None,
     steps: Steps | None = None,
     progress: Callable[..., None] | None = None,
 ) -> tuple[dict, CoarseResult]:
-    """Run the coarse stage on a decoded cloud and optionally write the results folder.
+    """Run the stages after decoding on a decoded cloud and optionally write the results folder.
 
     Args:
         cloud: The decoded cloud (base frame, mm).
@@ -316,6 +433,8 @@ def run_cloud(
         truth: Ground truth for the accuracy figures, or None.
         manifest: The capture's manifest (workpiece, profile...), for the report.
         capture_dir: The capture set folder, for the report and ``truth_seam.csv``.
+        capture: The capture set, for the simulated line-laser rescan of its truth
+            (without it, and without ``refine.scan_dir``, the result is unrefined).
         steps: Step timer to continue (``run_capture`` passes its own).
         progress: Called with each step's name when it ends (if ``steps`` is None).
 
@@ -325,7 +444,9 @@ def run_cloud(
     config = config or PipelineConfig()
     steps = steps or Steps(progress)
     coarse = coarse_stage(cloud, config, steps)
-    # later stages (line-laser refinement, torch poses, job export) go here as further steps
+    fine = fine_stage(coarse.path, capture, config, steps)
+    with steps.step("poses"):
+        poses = poses_from_config(fine.path or coarse.path, config.pose.model_dump(), config.export.model_dump())
     with steps.step("accuracy"):
         timings = dict(steps.timings_s)
         # decode to the last stage (loading and writing are not part of it)
@@ -333,10 +454,12 @@ def run_cloud(
         timings["coarse"] = sum(timings.get(k, 0.0) for k in ("segment", "seam_points", "path"))
         report = build_report(coarse, cloud, truth=truth, manifest=manifest or {},
                               capture_dir=None if capture_dir is None else Path(capture_dir), timings_s=timings)
+        add_fine_report(report, fine, coarse.path, truth)
     if out_dir is not None:
         with steps.step("write"):
             write_results(Path(out_dir), config=config, report=report, cloud=cloud, coarse=coarse, truth=truth,
-                          capture_dir=None if capture_dir is None else Path(capture_dir))
+                          capture_dir=None if capture_dir is None else Path(capture_dir), fine=fine.path,
+                          poses=poses)
     return report, coarse
 
 
@@ -377,5 +500,5 @@ def run_capture(
     with steps.step("decode"):
         cloud = decode_cloud(cap, config)
     report, _ = run_cloud(cloud, config, out_dir, truth=cap.truth, manifest=cap.manifest,
-                          capture_dir=capture_dir, steps=steps)
+                          capture_dir=capture_dir, capture=cap, steps=steps)
     return report
