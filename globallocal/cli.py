@@ -180,13 +180,15 @@ def demo(
             capture, wp = simulate_capture(cfg, progress=adv)
         write_capture_set(capture, capture_dir, force=True)
         console.print(f"simulated {workpiece} ({profile} profile) -> {capture_dir}")
-        from globallocal.pipeline import run_capture
+        from globallocal.pipeline import STEP_NAMES, run_capture
+        from pose.jobspec import FORMATS
 
         results_dir = out / "results"
-        steps = ("load", "decode", "preprocess", "segment", "seam_points", "path", "accuracy", "write")
-        with task("run", len(steps)) as adv:
-            report = run_capture(capture_dir, PipelineConfig(simulate=cfg), results_dir, progress=lambda name: adv(1))
+        run_cfg = PipelineConfig(simulate=cfg).updated("export", formats=tuple(FORMATS))
+        with task("run", len(STEP_NAMES)) as adv:
+            report = run_capture(capture_dir, run_cfg, results_dir, progress=lambda name: adv(1))
         console.print(_summary_line(report, results_dir), highlight=False)
+        console.print(f"robot jobs ({', '.join(FORMATS)}) -> {results_dir / 'jobs'}", highlight=False)
         if not no_view:
             _serve_viewer(results_dir, host="127.0.0.1", port=8080, max_points=300_000)
 
