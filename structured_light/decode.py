@@ -8,7 +8,8 @@ pixel (row-major, flat index ``v * W + u``), the continuous projector column
 validity mask and the reason bits of every rejected pixel
 (:data:`structured_light.cloud.INVALID_REASONS`).
 
-Bit decisions (vectorised over the whole frame, one OpenCV pass per frame):
+Bit decisions (one compiled pass over the image rows, all Gray frames of both
+axes, packed straight into integer codes; :mod:`structured_light._kernels`):
 
 * with inverse frames: ``bit = pattern > inverse``; ``|pattern - inverse|`` below
   ``min_bit_contrast`` is an *uncertain* bit;
@@ -54,7 +55,11 @@ Sub-pixel refinement (``subpixel=True``):
   interpolated); the projector coordinate of that edge is exactly ``c + 0.5``.
   Each pixel between two such edges gets the linear interpolation of their
   projector coordinates, so a flat plate is a plane and not a staircase. Pixels
-  without edges on both sides keep the integer code.
+  with a usable edge on one side only are extrapolated with the spacing of the
+  next edge on that side; pixels without usable edges keep the integer code.
+  Both passes are compiled loops along the image rows (columns code) and down
+  the image columns (rows code), one edge search and one interpolation pass
+  each.
 """
 
 from __future__ import annotations
@@ -63,11 +68,12 @@ import logging
 import time
 from collections.abc import Callable, Sequence
 from concurrent.futures import ThreadPoolExecutor
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 
 import cv2
 import numpy as np
 
+from structured_light import _kernels as K
 from structured_light.capture import CaptureSet
 from structured_light.checks import check_image_stack
 from structured_light.cloud import INVALID_REASONS, DecodedCloud
@@ -77,6 +83,14 @@ log = logging.getLogger(__name__)
 
 #: Bit flag of each invalid reason in ``CameraDecode.reasons``.
 REASON_BIT = {name: np.uint8(1 << i) for i, name in enumerate(INVALID_REASONS)}
+
+#: Longest camera distance (px) between two stripe edges used for interpolation.
+MAX_EDGE_SPAN_PX = 16.0
+
+#: Primary (first) reason index of every reason byte, -1 for 0.
+_PRIMARY_LUT = np.array(
+    [-1] + [min(i for i in range(8) if r & (1 << i)) for r in range(1, 256)], np.int8
+)
 
 
 @dataclass(frozen=True)
@@ -92,11 +106,13 @@ class CameraDecode:
         reasons: (H, W) uint8 bit flags ``1 << INVALID_REASONS.index(name)``.
         primary: (H, W) int8 index of the first reason in ``INVALID_REASONS``
             order, -1 where valid.
-        code_x: (H, W) int32 integer projector column (-1 where not decoded).
-        code_y: (H, W) int32 integer projector row (-1 where not decoded / absent).
+        code_x: (H, W) int16 integer projector column (-1 in shadow; outside
+            ``[0, width)`` where the code is outside the projector).
+        code_y: (H, W) int16 integer projector row (-1 in shadow / no row code).
         refined: (H, W) uint8 per pixel: bit 0 = x refined, bit 1 = y refined.
-        white: (H, W) float32 white-frame grey level in [0, 1].
-        contrast: (H, W) float32 (white - black) in [0, 1] of full scale.
+        white_raw: (H, W) white frame as captured (uint8 or uint16).
+        contrast_raw: (H, W) white - black (saturating at 0), same dtype.
+        full_scale: 255 or 65535.
         proj_size: (width, height) of the projector, px.
         stats: Counts and timings (seconds).
     """
@@ -109,8 +125,9 @@ class CameraDecode:
     code_x: np.ndarray
     code_y: np.ndarray
     refined: np.ndarray
-    white: np.ndarray
-    contrast: np.ndarray
+    white_raw: np.ndarray
+    contrast_raw: np.ndarray
+    full_scale: int
     proj_size: tuple[int, int]
     stats: dict = field(default_factory=dict)
 
@@ -118,6 +135,16 @@ class CameraDecode:
     def image_size(self) -> tuple[int, int]:
         h, w = self.valid.shape
         return int(w), int(h)
+
+    @property
+    def white(self) -> np.ndarray:
+        """(H, W) float32 white-frame grey level in [0, 1]."""
+        return self.white_raw.astype(np.float32) * np.float32(1.0 / self.full_scale)
+
+    @property
+    def contrast(self) -> np.ndarray:
+        """(H, W) float32 (white - black) in [0, 1] of full scale."""
+        return self.contrast_raw.astype(np.float32) * np.float32(1.0 / self.full_scale)
 
 
 @dataclass(frozen=True)
@@ -200,153 +227,51 @@ def _transition_bit_table(size: int) -> np.ndarray:
     return (nb - 1 - pos).astype(np.int16)
 
 
-def _robust_bit(
-    P: np.ndarray, Iv: np.ndarray, g: np.ndarray, ld_lg: tuple[np.ndarray, np.ndarray], thr: float
-) -> tuple[np.ndarray, np.ndarray]:
-    """Moreno-Taubin robust bit classification; returns (bit mask 0/255, uncertain mask 0/255)."""
-    Ld, Lg = ld_lg
-    p = P.astype(np.float32)
-    q = Iv.astype(np.float32)
-    direct_wins = Ld > Lg
-    simple_ok = direct_wins & (np.abs(p - q) >= thr)
-    zero = (p <= Ld) & (q >= Lg)
-    one = (p >= Lg) & (q <= Ld)
-    bit = np.where(direct_wins, g > 0, one)
-    certain = simple_ok | (~direct_wins & (zero | one))
-    return (bit.astype(np.uint8) * 255), ((~certain).astype(np.uint8) * 255)
-
-
-def _stripe_edges_subpixel(
+def _stripe_edges(
     code: np.ndarray,
-    ok: np.ndarray,
+    reasons: np.ndarray,
     stack: np.ndarray,
-    pos: list[int],
-    neg: list[int],
+    gray: tuple[list[int], list[int]],
     thr_img: np.ndarray | None,
     size: int,
-    axis: int,
-    max_span_px: float = 16.0,
-) -> tuple[np.ndarray, np.ndarray]:
-    """Refine integer codes by interpolating between located stripe edges.
-
-    Edges are numbered line by line (a line is an image row for ``axis=1``, an
-    image column for ``axis=0``), so the pixels between edge ``i`` and edge
-    ``i + 1`` of the same line form one interval on which the projector
-    coordinate is ``alpha_i + beta_i * s`` (``s`` the pixel position along the
-    line). A running maximum of edge numbers along each line tells every pixel
-    its interval; intervals whose edges are not one projector pixel apart or
-    more than ``max_span_px`` apart are not used. Pixels with one usable edge
-    only are extrapolated with the spacing of the two nearest edges on that side.
+    along_rows: bool,
+    value: np.ndarray,
+    refined: np.ndarray,
+    ref_bit: int,
+) -> None:
+    """Stripe-edge sub-pixel coordinates of one axis (see the module doc).
 
     Args:
-        code: (H, W) int32 integer projector coordinate.
-        ok: (H, W) bool pixels with a usable code.
-        stack: The image stack (for the raw grey levels at edges).
-        pos, neg: Gray frame indices (MSB first); ``neg`` -1 without inverses.
-        thr_img: (white + black) / 2 when there are no inverses.
-        size: Projector size along this code's axis.
-        axis: Image axis along which to look for edges (1 = along rows, 0 = along columns).
-        max_span_px: Longest camera distance between two edges used for interpolation.
-
-    Returns:
-        ``(value, refined)``: (H, W) float32 refined coordinate (integer code where
-        not refined) and (H, W) bool refined mask.
+        code: (H, W) int16 integer projector coordinate of this axis.
+        reasons: (H, W) uint8 reason bits; pixels with 0 are used.
+        stack: (N, H, W) image stack (raw grey levels at the edges).
+        gray: (positive, inverse) Gray frame indices of this axis, MSB first;
+            inverse -1 without inverses.
+        thr_img: (white + black) / 2 when there are no inverses, else None.
+        size: Projector size along this axis, px.
+        along_rows: Edges along the image rows (column code) or down the columns (row code).
+        value: (H, W) float32 output: refined coordinate, the integer code where
+            not refined, NaN where ``reasons`` is not 0.
+        refined: (H, W) uint8 flags; ``ref_bit`` is set where refined.
+        ref_bit: Flag of this axis.
     """
     H, W = code.shape
-    if axis == 1:
-        dC = code[:, 1:] - code[:, :-1]
-        pair = ok[:, 1:] & ok[:, :-1] & ((dC == 1) | (dC == -1))
-        line, s0 = np.nonzero(pair)  # sorted by row, then column
-        f0 = line * W + s0
-        f1 = f0 + 1
-    else:
-        dC = code[1:, :] - code[:-1, :]
-        pair = ok[1:, :] & ok[:-1, :] & ((dC == 1) | (dC == -1))
-        line, s0 = np.nonzero(pair.T)  # sorted by column, then row
-        f0 = s0 * W + line
-        f1 = f0 + W
-    del dC, pair
-    value = code.astype(np.float32)
-    refined = np.zeros((H, W), bool)
-    n_e = line.size
-    if n_e < 2:
-        return value, refined
-    cflat = code.reshape(-1)
-    c0 = cflat[f0]
-    lo = np.minimum(c0, cflat[f1])
-    tbit = _transition_bit_table(size)[lo]
-    flat = stack.reshape(stack.shape[0], -1)
-    pos_a = np.asarray(pos, np.int64)[tbit]
-    a0 = flat[pos_a, f0].astype(np.float32)
-    a1 = flat[pos_a, f1].astype(np.float32)
-    if neg[0] >= 0:
-        neg_a = np.asarray(neg, np.int64)[tbit]
-        a0 -= flat[neg_a, f0]
-        a1 -= flat[neg_a, f1]
-    else:
-        tf = thr_img.reshape(-1)
-        a0 -= tf[f0]
-        a1 -= tf[f1]
-    den = a0 - a1
-    den[den == 0] = 1.0
-    t = a0 / den
-    np.clip(t, 0.0, 1.0, out=t)
-    e_pos = s0 + t  # edge position along its line, px (float64)
-    e_val = lo + 0.5  # projector coordinate of the edge
-    # intervals between consecutive edges of a line
-    dv = e_val[1:] - e_val[:-1]
-    span = e_pos[1:] - e_pos[:-1]
-    iv_ok = (line[1:] == line[:-1]) & (np.abs(dv) == 1.0) & (span > 0) & (span <= max_span_px)
-    beta = np.where(iv_ok, dv / np.where(iv_ok, span, 1.0), np.nan)
-    alpha = e_val[:-1] - beta * e_pos[:-1]
-    mid = np.where(iv_ok, np.minimum(e_val[:-1], e_val[1:]) + 0.5, -2).astype(np.int32)
-    # sentinel interval n_e - 1 (after the last edge) and -1 (before the first)
-    alpha = np.append(alpha, np.nan).astype(np.float32)
-    beta = np.append(beta, np.nan).astype(np.float32)
-    mid = np.append(mid, np.int32(-2))
-    A = np.full((H, W), -1, np.int32)
-    if axis == 1:
-        A.reshape(-1)[f1] = np.arange(n_e, dtype=np.int32)
-        prev = np.maximum.accumulate(A, axis=1)
-        s_coord = np.arange(W, dtype=np.float32)[None, :]
-    else:
-        A.reshape(-1)[f1] = np.arange(n_e, dtype=np.int32)
-        prev = A  # running maximum down the columns, row by row (faster than accumulate(axis=0))
-        for r in range(1, H):
-            np.maximum(prev[r - 1], prev[r], out=prev[r])
-        s_coord = np.arange(H, dtype=np.float32)[:, None]
-    # prev == -1 reads the sentinel at the end (index -1) of alpha/beta/mid
-    good = (mid[prev] == code) & ok
-    interp = alpha[prev] + beta[prev] * s_coord
-    out = np.where(good, interp, value)
-    refined |= good
-    # one usable edge only: extrapolate with the spacing of the two edges on that side
-    rest = np.flatnonzero((ok & ~good).reshape(-1))
-    if rest.size:
-        pe = prev.reshape(-1)[rest].astype(np.int64)
-        if axis == 1:
-            pl, ps = rest // W, (rest % W).astype(np.float64)
-        else:
-            pl, ps = rest % W, (rest // W).astype(np.float64)
-        cr = cflat[rest].astype(np.float64)
-        vflat = out.reshape(-1)
-        rflat = refined.reshape(-1)
-        done = np.zeros(rest.size, bool)
-        for e1, e2 in ((pe, pe - 1), (pe + 1, pe + 2)):
-            inb = (e1 >= 0) & (e1 < n_e) & (e2 >= 0) & (e2 < n_e) & ~done
-            j = np.flatnonzero(inb)
-            a, b = e1[j], e2[j]
-            okk = (line[a] == pl[j]) & (line[b] == pl[j]) & (np.abs(e_val[a] - cr[j]) == 0.5)
-            okk &= np.abs(e_val[a] - e_val[b]) == 1.0
-            sp = np.abs(e_pos[a] - e_pos[b])
-            dist = np.abs(ps[j] - e_pos[a])
-            okk &= (sp > 0) & (sp <= max_span_px) & (dist <= 2.0 * sp)
-            j, a, b, sp, dist = j[okk], a[okk], b[okk], sp[okk], dist[okk]
-            ext = e_val[a] + (e_val[a] - e_val[b]) * dist / sp
-            vflat[rest[j]] = np.clip(ext, cr[j] - 0.5, cr[j] + 0.5)
-            rflat[rest[j]] = True
-            done[j] = True
-    return out, refined
+    pos, neg = gray
+    t_edge = np.empty((H, W), np.float32)
+    use_thr = thr_img is not None
+    K.edge_offsets(code, reasons, stack, np.asarray(pos, np.int64), np.asarray(neg, np.int64),
+                   thr_img if use_thr else stack[0], use_thr, _transition_bit_table(size).astype(np.int32),
+                   along_rows, t_edge)
+    if along_rows:
+        K.interp_rows(code, reasons, t_edge, MAX_EDGE_SPAN_PX, value, refined, np.uint8(ref_bit))
+        return
+    # down the columns: the same row pass on transposed maps (cv2.transpose is a fast blocked copy)
+    ref_t = np.zeros((W, H), np.uint8)
+    val_t = np.empty((W, H), np.float32)
+    K.interp_rows(cv2.transpose(code), cv2.transpose(reasons), cv2.transpose(t_edge), MAX_EDGE_SPAN_PX,
+                  val_t, ref_t, np.uint8(ref_bit))
+    cv2.transpose(val_t, dst=value)
+    cv2.bitwise_or(refined, cv2.transpose(ref_t), dst=refined)
 
 
 def estimate_phase_gamma(samples: np.ndarray, steps: int) -> float:
@@ -483,7 +408,7 @@ def decode_camera(
             ``Lmax``/``Lmin`` (both axes, both polarities).
         subpixel: Refine integer codes (phase shift or stripe edges).
         consistency_px: Reject integer codes further than this (projector px)
-            from their 5x5 median.
+            from their 5x5 median (0 = no check).
         phase_gamma: Projector gamma for linearising phase frames; 1.0 = no
             linearisation (default: the phase error left by gamma is learnt per
             wrapped phase against the stripe edges instead, which is less noisy
@@ -499,10 +424,10 @@ def decode_camera(
 
     Raises:
         ValueError: wrong stack shape or dtype, a stack that does not match the
-            pattern list, or a pattern list that cannot be decoded.
+            pattern list, bad thresholds, or a pattern list that cannot be decoded.
     """
     t0 = time.perf_counter()
-    stack = check_image_stack(images, name="images")
+    stack = np.ascontiguousarray(check_image_stack(images, name="images"))
     if len(patterns) != stack.shape[0]:
         raise ValueError(f"images has {stack.shape[0]} frames but the pattern list has {len(patterns)} entries")
     bd = bit_depth if bit_depth is not None else (16 if stack.dtype == np.uint16 else 8)
@@ -513,6 +438,13 @@ def decode_camera(
     pw, ph = int(proj_size[0]), int(proj_size[1])
     if pw < 2 or ph < 2:
         raise ValueError(f"proj_size must be at least 2x2, got {proj_size}")
+    if max_uncertain_bits < 0:
+        raise ValueError(f"max_uncertain_bits must be >= 0, got {max_uncertain_bits}")
+    b = float(robust_b)
+    if robust and not 0.0 <= b < 1.0:
+        raise ValueError(f"robust_b must be in [0, 1), got {robust_b}")
+    if not 0.0 <= phase_weight <= 1.0:
+        raise ValueError(f"phase_weight must be in [0, 1], got {phase_weight}")
     scale = 257.0 if bd == 16 else 1.0
     vmax = 65535 if bd == 16 else 255
     idx = index_patterns(patterns, (pw, ph))
@@ -522,113 +454,89 @@ def decode_camera(
     min_c = float(min_contrast_8bit) * scale
     min_b = float(min_bit_contrast_8bit) * scale
     contrast_raw = cv2.subtract(white, black)  # saturating at 0
-    shadow = cv2.compare(contrast_raw, min_c, cv2.CMP_LT) > 0
-    white_clip = white >= vmax
     has_inv = idx.gray["x"][1][0] >= 0
     thr_img = None if has_inv else cv2.addWeighted(white, 0.5, black, 0.5, 0.0)
+    unc_thr = min_b if has_inv else min_b / 2.0
 
-    robust_ld_lg = None
-    low_direct = np.zeros((H, W), bool)
+    rob_frames = [0]
     if robust:
-        frames = []
+        rob_frames = []
         for pos, neg in idx.gray.values():
             for k in range(max(0, len(pos) - robust_levels), len(pos)):
-                frames.append(pos[k])
+                rob_frames.append(pos[k])
                 if neg[k] >= 0:
-                    frames.append(neg[k])
-        lmax = stack[frames[0]].copy()
-        lmin = stack[frames[0]].copy()
-        for i in frames[1:]:
-            cv2.max(lmax, stack[i], dst=lmax)
-            cv2.min(lmin, stack[i], dst=lmin)
-        b = float(robust_b)
-        if not 0.0 <= b < 1.0:
-            raise ValueError(f"robust_b must be in [0, 1), got {robust_b}")
-        lmaxf = lmax.astype(np.float32)
-        lminf = lmin.astype(np.float32)
-        Ld = (lmaxf - lminf) / np.float32(1.0 - b)
-        Lg = np.maximum(np.float32(2.0 / (1.0 - b * b)) * (lminf - np.float32(b) * lmaxf), 0.0)
-        low_direct = Ld < np.float32(robust_min_direct_8bit * scale)
-        robust_ld_lg = (Ld, Lg)
+                    rob_frames.append(neg[k])
 
-    reasons = np.zeros((H, W), np.uint8)
-    reasons[shadow] |= REASON_BIT["shadow"]
-    reasons[low_direct] |= REASON_BIT["low_bit_contrast"]
-    codes = {}
+    pos_x, neg_x = idx.gray["x"]
+    has_y = "y" in idx.gray
+    pos_y, neg_y = idx.gray["y"] if has_y else ([], [])
+    code_x = np.empty((H, W), np.int16)
+    code_y = np.empty((H, W), np.int16) if has_y else np.full((H, W), -1, np.int16)
+    reasons = np.empty((H, W), np.uint8)
+    med_x = np.empty((H, W), np.uint16)
+    med_y = np.empty((H, W), np.uint16) if has_y else med_x
     t_bits = time.perf_counter()
-    for axis, (pos, neg) in idx.gray.items():
-        size = pw if axis == "x" else ph
-        code_u, n_unc = _decode_axis_bits_counted(stack, pos, neg, thr_img, min_b, robust_ld_lg)
-        code = code_u.astype(np.int32)
-        code -= code_offset(size)
-        too_unc = n_unc > max_uncertain_bits
-        reasons[too_unc & ~white_clip] |= REASON_BIT["low_bit_contrast"]
-        reasons[too_unc & white_clip] |= REASON_BIT["saturated"]
-        outside = (code < 0) | (code >= size)
-        reasons[outside] |= REASON_BIT["code_outside"]
-        codes[axis] = code
+    n_clip = K.decode_gray(
+        stack, idx.white, idx.black, thr_img if thr_img is not None else white, thr_img is not None,
+        np.asarray(pos_x, np.int64), np.asarray(neg_x, np.int64), code_offset(pw), pw,
+        np.asarray(pos_y, np.int64), np.asarray(neg_y, np.int64), code_offset(ph) if has_y else 0,
+        ph if has_y else 0,
+        min_c, float(unc_thr), int(max_uncertain_bits), vmax,
+        bool(robust), np.asarray(rob_frames, np.int64), b, float(robust_min_direct_8bit * scale),
+        code_x, code_y, reasons, med_x, med_y,
+    )
+    # decode consistency: integer code against its 5x5 median
+    if consistency_px > 0:
+        mx = cv2.medianBlur(med_x, 5)
+        my = cv2.medianBlur(med_y, 5) if has_y else mx
+        K.consistency(code_x, mx, code_y, my, has_y, reasons, float(consistency_px))
     t_bits = time.perf_counter() - t_bits
 
-    # decode consistency: integer code against its 5x5 median
-    base_ok = reasons == 0
-    if consistency_px > 0:
-        for code in codes.values():
-            c16 = np.where(base_ok, code + 1, 0).astype(np.uint16)
-            med = cv2.medianBlur(c16, 5).astype(np.int32) - 1
-            bad = base_ok & (np.abs(code - med) > consistency_px)
-            reasons[bad] |= REASON_BIT["inconsistent"]
-    ok = reasons == 0
-
+    # sub-pixel: interpolation between the stripe edges (rows for the column
+    # code, columns for the row code), then phase shift where the set has it
     t_sub = time.perf_counter()
+    refined = np.zeros((H, W), np.uint8)
     values = {}
-    refined_any = np.zeros((H, W), np.uint8)
+    ok = (reasons == 0) if idx.phase and subpixel else None
     gammas = {}
-    for ai, (axis, code) in enumerate(codes.items()):
-        size = pw if axis == "x" else ph
-        pos, neg = idx.gray[axis]
-        if subpixel:
-            val, ref = _stripe_edges_subpixel(
-                code, ok, stack, pos, neg, thr_img, size, axis=1 if axis == "x" else 0
-            )
+    for ai, axis in enumerate(("x", "y") if has_y else ("x",)):
+        code = code_x if axis == "x" else code_y
+        val = np.empty((H, W), np.float32)
+        if not subpixel:
+            K.codes_to_values(code.reshape(-1), reasons.reshape(-1), val.reshape(-1))
         else:
-            val, ref = code.astype(np.float32), np.zeros((H, W), bool)
+            _stripe_edges(code, reasons, stack, idx.gray[axis], thr_img, pw if axis == "x" else ph,
+                          axis == "x", val, refined, 1 << ai)
         if subpixel and axis in idx.phase:
+            ref = (refined & (1 << ai)) > 0
             pidx, steps, period = idx.phase[axis]
             pval, pok, dis, gam = _phase_refine(
-                stack, pidx, steps, period, white, black, val, ok, vmax, phase_gamma, min_c, edge_ref=ref
+                stack, pidx, steps, period, white, black, val, ok, vmax,
+                phase_gamma, min_c, edge_ref=ref,
             )
             gammas[axis] = gam
             use = pok & ~dis
             fused = np.where(ref, (1.0 - phase_weight) * val + phase_weight * pval, pval)
-            val = np.where(use, fused, val)
-            ref = ref | use
+            val = np.where(use, fused, val).astype(np.float32)
+            refined |= (use.astype(np.uint8) << ai).astype(np.uint8)
             reasons[dis] |= REASON_BIT["inconsistent"]
         values[axis] = val
-        refined_any |= (ref.astype(np.uint8) << ai).astype(np.uint8)
     t_sub = time.perf_counter() - t_sub
 
+    px = values["x"]
+    py = values["y"] if has_y else np.full((H, W), np.nan, np.float32)
+    primary = np.empty((H, W), np.int8)
+    counts = np.zeros(9, np.int64)
+    K.finalize(reasons.reshape(-1), refined.reshape(-1), px.reshape(-1), py.reshape(-1), has_y,
+               _PRIMARY_LUT, primary.reshape(-1), counts)
     valid = reasons == 0
-    primary = np.full((H, W), -1, np.int8)
-    for i in range(len(INVALID_REASONS) - 1, -1, -1):
-        primary[(reasons & np.uint8(1 << i)) > 0] = i
-    px = np.where(valid, values["x"], np.nan).astype(np.float32)
-    py = (
-        np.where(valid, values["y"], np.nan).astype(np.float32)
-        if "y" in values
-        else np.full((H, W), np.nan, np.float32)
-    )
-    cx = np.where(valid | ~shadow, codes["x"], -1).astype(np.int32)
-    cy = np.where(valid | ~shadow, codes["y"], -1).astype(np.int32) if "y" in codes else np.full((H, W), -1, np.int32)
-    inv_full = 1.0 / float(vmax)
     stats = {
         "pixels": int(H * W),
-        "valid": int(valid.sum()),
-        "primary_reason_counts": {
-            name: int((primary == i).sum()) for i, name in enumerate(INVALID_REASONS)
-        },
-        "white_clipped": int(white_clip.sum()),
-        "refined_x": int((refined_any & 1).astype(bool)[valid].sum()),
-        "refined_y": int((refined_any & 2).astype(bool)[valid].sum()),
+        "valid": int(counts[6]),
+        "primary_reason_counts": {name: int(counts[i]) for i, name in enumerate(INVALID_REASONS)},
+        "white_clipped": int(n_clip),
+        "refined_x": int(counts[7]),
+        "refined_y": int(counts[8]),
         "phase_gamma": gammas,
         "time_bits_s": t_bits,
         "time_subpixel_s": t_sub,
@@ -641,49 +549,15 @@ def decode_camera(
         valid=valid,
         reasons=reasons,
         primary=primary,
-        code_x=cx,
-        code_y=cy,
-        refined=refined_any,
-        white=(white.astype(np.float32) * np.float32(inv_full)),
-        contrast=(contrast_raw.astype(np.float32) * np.float32(inv_full)),
+        code_x=code_x,
+        code_y=code_y,
+        refined=refined,
+        white_raw=white,
+        contrast_raw=contrast_raw,
+        full_scale=vmax,
         proj_size=(pw, ph),
         stats=stats,
     )
-
-
-def _decode_axis_bits_counted(
-    stack: np.ndarray,
-    pos: list[int],
-    neg: list[int],
-    thr_img: np.ndarray | None,
-    min_bit: float,
-    robust_ld_lg: tuple[np.ndarray, np.ndarray] | None,
-) -> tuple[np.ndarray, np.ndarray]:
-    """Binary code (uint16, with the centring offset still in) and uncertain-bit count (uint8).
-
-    One pass per Gray level over the whole frame with OpenCV: compare, absolute
-    difference, threshold, Gray-to-binary by running XOR, shift into the code.
-    """
-    H, W = stack.shape[1:]
-    code = np.zeros((H, W), np.uint16)
-    n_unc = np.zeros((H, W), np.uint8)
-    prev = np.zeros((H, W), np.uint8)
-    has_inv = neg[0] >= 0
-    thr_val = float(min_bit if has_inv else min_bit / 2.0)
-    for k in range(len(pos)):
-        P = stack[pos[k]]
-        Iv = stack[neg[k]] if has_inv else thr_img
-        g = cv2.compare(P, Iv, cv2.CMP_GT)  # 255 where the Gray bit is 1
-        if robust_ld_lg is None:
-            unc = cv2.compare(cv2.absdiff(P, Iv), thr_val, cv2.CMP_LT)
-        else:
-            g, unc = _robust_bit(P, Iv, g, robust_ld_lg, thr_val)
-        np.add(n_unc, unc >> 7, out=n_unc)  # 255 >> 7 == 1
-        b = cv2.bitwise_xor(prev, g)  # binary bit = previous binary bit XOR Gray bit
-        np.left_shift(code, 1, out=code)
-        np.bitwise_or(code, b >> 7, out=code, casting="unsafe")
-        prev = b
-    return code, n_unc
 
 
 METHODS = ("projector", "stereo", "both")
@@ -778,7 +652,7 @@ def decode_capture(
         robust_b: ``b`` of the direct/global separation.
         robust_min_direct_8bit: ``m`` of the robust classification, 8-bit DN.
         projector_mode: ``plane`` or ``ray`` camera-projector triangulation.
-        workers: Threads for decoding the two cameras (1 or 2).
+        workers: Threads (1 or 2): the two cameras are decoded and triangulated in parallel.
         progress: Called with 1 after each of the 4 steps (decode cam0, decode
             cam1, triangulate cam0, triangulate cam1).
 
@@ -792,18 +666,21 @@ def decode_capture(
             :func:`check_capture_for_decoding`).
     """
     from structured_light.triangulate import (
-        match_codes,
-        normalized_at,
-        normalized_lut,
-        ray_ray_midpoint,
-        to_base,
-        triangulate_projector_pixels,
+        CloudBuffers,
+        StereoPartner,
+        depth_sensitivity_ratio,
+        stereo_table,
+        triangulate_camera,
     )
 
     if method not in METHODS:
         raise ValueError(f"method must be one of {', '.join(METHODS)}, got {method!r}")
     if not max_ray_gap_mm > 0:
         raise ValueError(f"max_ray_gap_mm must be > 0, got {max_ray_gap_mm}")
+    if projector_mode not in ("plane", "ray"):
+        raise ValueError(f"projector_mode must be 'plane' or 'ray', got {projector_mode!r}")
+    if workers not in (1, 2):
+        raise ValueError(f"workers must be 1 or 2, got {workers}")
     t0 = time.perf_counter()
     check_capture_for_decoding(capture, min_contrast_8bit=min_contrast_8bit)
     cal = capture.calibration
@@ -822,138 +699,89 @@ def decode_capture(
         phase_gamma=phase_gamma,
         phase_weight=phase_weight,
     )
+    pool = ThreadPoolExecutor(max_workers=2) if workers > 1 else None
 
-    def _dec(i: int) -> CameraDecode:
-        d = decode_camera(capture.images[i], capture.patterns, (proj.width, proj.height), **kw)
-        if progress is not None:
-            progress(1)
-        return d
+    def _both(fn: Callable) -> list:
+        if pool is None:
+            return [fn(0), fn(1)]
+        return list(pool.map(fn, (0, 1)))
 
-    if workers > 1:
-        with ThreadPoolExecutor(max_workers=2) as ex:
-            decs = list(ex.map(_dec, (0, 1)))
-    else:
-        decs = [_dec(0), _dec(1)]
-    t_dec = time.perf_counter() - t0
-    has_rows = all(np.isfinite(d.proj_y).any() for d in decs)
-    if method in ("stereo", "both") and not has_rows:
-        if method == "stereo":
-            raise ValueError("stereo matching needs row codes (Gray axis 'y'); this capture has only columns")
-        log.warning("no row codes: method 'both' falls back to 'projector'")
-        method = "projector"
+    try:
+        def _dec(i: int) -> CameraDecode:
+            d = decode_camera(capture.images[i], capture.patterns, (proj.width, proj.height), **kw)
+            if progress is not None:
+                progress(1)
+            return d
 
-    t1 = time.perf_counter()
-    W, H = capture.image_size
+        decs = _both(_dec)
+        t_dec = time.perf_counter() - t0
+        has_rows = "y" in index_patterns(capture.patterns, (proj.width, proj.height)).gray
+        if method in ("stereo", "both") and not has_rows:
+            if method == "stereo":
+                raise ValueError("stereo matching needs row codes (Gray axis 'y'); this capture has only columns")
+            log.warning("no row codes: method 'both' falls back to 'projector'")
+            method = "projector"
 
-    def _tri(ci: int) -> dict:
-        cam, other = cams[ci], cams[1 - ci]
-        dec = decs[ci]
-        out: dict = {}
-        if method == "stereo" and ci == 1:
-            return {"pix": np.zeros(0, np.int64), "pts": np.zeros((0, 3)), "gap": np.zeros(0)}
-        lut = normalized_lut(cam).reshape(-1, 2)
-        if method in ("projector", "both"):
-            pix = np.flatnonzero(dec.valid.reshape(-1))
-            xy_n = lut[pix].astype(np.float64)
-            pxy = np.stack([dec.proj_x.reshape(-1)[pix], dec.proj_y.reshape(-1)[pix]], axis=1)
-            pts_c, gap, sens = triangulate_projector_pixels(cam, proj, xy_n, pxy, mode=projector_mode)
-            z_p = pts_c[:, 2]
+        t1 = time.perf_counter()
+        W, H = capture.image_size
+        active = (0,) if method == "stereo" else (0, 1)
+        partners: list = [None, None]
+        alphas = [1.0, 1.0]
+        kappas = [float("nan"), float("nan")]
         if method in ("stereo", "both"):
-            pa, uv_b, _res = match_codes(dec, decs[1 - ci])
-            xa_n = lut[pa].astype(np.float64)
-            xb_n = normalized_at(other, uv_b)
-            T_a_b = cam.T_dev_base @ other.T_base_dev
-            da = np.concatenate([xa_n, np.ones((pa.size, 1))], axis=1)
-            db = np.concatenate([xb_n, np.ones((pa.size, 1))], axis=1) @ T_a_b[:3, :3].T
-            mid, gap_s, s_par, _ = ray_ray_midpoint(np.zeros(3), da, T_a_b[:3, 3], db)
-        if method == "projector":
-            keep = np.isfinite(z_p) & (z_p > 0) & (gap <= max_ray_gap_mm)
-            out.update(pix=pix[keep], pts=pts_c[keep], gap=gap[keep], n_gap=int((~keep).sum()), rejected=pix[~keep])
-        elif method == "stereo":
-            keep = np.isfinite(gap_s) & (s_par > 0) & (gap_s <= max_ray_gap_mm)
-            out.update(pix=pa[keep], pts=mid[keep], gap=gap_s[keep], n_gap=int((~keep).sum()), rejected=pa[~keep])
-        else:
-            # fuse along the camera ray: z = alpha z_p + (1 - alpha) z_s where matched
-            pos = np.full(H * W, -1, np.int64)
-            pos[pix] = np.arange(pix.size)
-            j = pos[pa]
-            okm = (j >= 0) & np.isfinite(gap_s) & (s_par > 0)
-            j, pa_m, s_m, gs = j[okm], pa[okm], s_par[okm], gap_s[okm]
-            kappa = np.nan
-            if pa_m.size > 100:
-                # stereo depth change for +1 projector column at camera A (sampled)
-                sel = np.linspace(0, pa_m.size - 1, min(3000, pa_m.size)).astype(np.int64)
-                dec_shift = _shifted_decode(dec, pa_m[sel], 1.0)
-                pa2, uv2, _ = match_codes(dec_shift, decs[1 - ci])
-                if pa2.size > 50:
-                    xa2 = lut[pa2].astype(np.float64)
-                    xb2 = normalized_at(other, uv2)
-                    da2 = np.concatenate([xa2, np.ones((pa2.size, 1))], axis=1)
-                    db2 = np.concatenate([xb2, np.ones((pa2.size, 1))], axis=1) @ T_a_b[:3, :3].T
-                    _, _, s2, _ = ray_ray_midpoint(np.zeros(3), da2, T_a_b[:3, 3], db2)
-                    base_s = np.full(H * W, np.nan)
-                    base_s[pa_m] = s_m
-                    sens_full = np.full(H * W, np.nan)
-                    sens_full[pix] = sens
-                    ratio = (s2 - base_s[pa2]) / sens_full[pa2]
-                    ratio = ratio[np.isfinite(ratio)]
-                    if ratio.size > 50:
-                        kappa = float(np.median(ratio))
-            alpha = _fuse_weight(kappa)
-            z = z_p.copy()
-            z_s = s_m  # d has z = 1, so the ray parameter is the depth
-            disagree = np.abs(z_s - z_p[j]) > max_ray_gap_mm
-            z[j] = np.where(disagree, np.nan, alpha * z_p[j] + (1.0 - alpha) * z_s)
-            gap_f = gap.copy()
-            gap_f[j] = np.maximum(gap[j], gs)
-            keep = np.isfinite(z) & (z > 0) & (gap_f <= max_ray_gap_mm)
-            pts_c = xy_n * z[:, None]
-            pts_c = np.concatenate([pts_c, z[:, None]], axis=1)
-            out.update(
-                pix=pix[keep], pts=pts_c[keep], gap=gap_f[keep], n_gap=int((~keep).sum()), rejected=pix[~keep],
-                alpha=alpha, kappa=kappa, n_stereo=int(j.size),
-            )
-        out["pts"] = to_base(cam, out["pts"])
-        if progress is not None:
-            progress(1)
-        return out
+            need = (1,) if method == "stereo" else (0, 1)
+            tables = _both(lambda i: stereo_table(cams[i], decs[i]) if i in need else None)
+            for ci in active:
+                partners[ci] = StereoPartner.of(cams[ci], cams[1 - ci], tables[1 - ci])
+            if method == "both":
 
-    if workers > 1:
-        with ThreadPoolExecutor(max_workers=2) as ex:
-            tris = list(ex.map(_tri, (0, 1)))
-    else:
-        tris = [_tri(0), _tri(1)]
+                def _kappa(ci: int) -> float:
+                    ratio = depth_sensitivity_ratio(cams[ci], proj, decs[ci], partners[ci])
+                    return float(np.median(ratio)) if ratio.size > 50 else float("nan")
+
+                kappas = _both(_kappa)
+                alphas = [_fuse_weight(k) for k in kappas]
+
+        def _tri(ci: int, out: CloudBuffers | None = None, offset: int = 0) -> tuple[int, int, int]:
+            if ci not in active:
+                return 0, 0, 0
+            return triangulate_camera(
+                cams[ci], proj, decs[ci], method=method, mode=projector_mode, max_ray_gap_mm=max_ray_gap_mm,
+                partner=partners[ci], alpha=alphas[ci], out=out, offset=offset, cam_id=ci,
+            )
+
+        counts = _both(_tri)
+        n_pts = [c[0] for c in counts]
+        buf = CloudBuffers.allocate(n_pts[0] + n_pts[1])
+
+        def _write(ci: int) -> tuple[int, int, int]:
+            r = _tri(ci, buf, 0 if ci == 0 else n_pts[0])
+            if progress is not None:
+                progress(1)
+            return r
+
+        written = _both(_write)
+    finally:
+        if pool is not None:
+            pool.shutdown()
+    if [w[0] for w in written] != n_pts:
+        raise RuntimeError(f"triangulation wrote {[w[0] for w in written]} points, counted {n_pts}")
     t_tri = time.perf_counter() - t1
 
-    pts_l, col_l, cam_l, pix_l, q_l = [], [], [], [], []
     stats: dict = {"method": method, "robust": bool(robust), "cameras": {}}
-    vmax = 1.0
-    for ci, (dec, tr) in enumerate(zip(decs, tris, strict=True)):
-        pix = tr["pix"]
-        white = dec.white.reshape(-1)[pix]
-        col = np.repeat(np.clip(white / vmax, 0, 1)[:, None], 3, axis=1).astype(np.float32)
-        q_c = np.clip(dec.contrast.reshape(-1)[pix] / (64.0 / 255.0), 0.0, 1.0)
-        q_g = np.clip(1.0 - tr["gap"] / max_ray_gap_mm, 0.0, 1.0)
-        ref = dec.refined.reshape(-1)[pix]
-        q_s = np.where((ref & 1) > 0, 1.0, 0.5)
-        pts_l.append(tr["pts"])
-        col_l.append(col)
-        cam_l.append(np.full(pix.size, ci, np.int8))
-        pix_l.append(pix.astype(np.int64))
-        q_l.append((q_c * q_g * q_s).astype(np.float32))
-        primary = dec.primary.reshape(-1).copy()
-        if "rejected" in tr and tr["rejected"].size:
-            primary[tr["rejected"]] = INVALID_REASONS.index("ray_gap")
-        if method == "stereo" and ci == 1:
+    for ci, dec in enumerate(decs):
+        n, n_rej, n_st = written[ci]
+        if ci not in active:
             cs = {"pixels": int(H * W), "points": 0, "decoded_fraction": dec.stats["valid"] / (H * W)}
         else:
-            counts = np.bincount(primary + 1, minlength=len(INVALID_REASONS) + 1)
+            prc = dict(dec.stats["primary_reason_counts"])
+            prc["ray_gap"] = prc.get("ray_gap", 0) + n_rej
             cs = {
                 "pixels": int(H * W),
-                "points": int(pix.size),
-                "valid_fraction": float(pix.size / (H * W)),
+                "points": int(n),
+                "valid_fraction": float(n / (H * W)),
                 "decoded_fraction": float(dec.stats["valid"] / (H * W)),
-                "reasons": {name: float(counts[i + 1] / (H * W)) for i, name in enumerate(INVALID_REASONS)},
+                "reasons": {name: float(prc[name] / (H * W)) for name in INVALID_REASONS},
             }
         cs.update(
             refined_x_fraction=float(dec.stats["refined_x"] / max(dec.stats["valid"], 1)),
@@ -961,35 +789,26 @@ def decode_capture(
             phase_gamma=dec.stats["phase_gamma"],
             time_decode_s=dec.stats["time_s"],
         )
-        for k in ("alpha", "kappa", "n_stereo"):
-            if k in tr:
-                cs[k] = tr[k]
+        if method == "both":
+            cs.update(alpha=alphas[ci], kappa=kappas[ci], n_stereo=int(n_st))
+        elif method == "stereo" and ci in active:
+            cs.update(n_stereo=int(n_st))
         stats["cameras"][f"cam{ci}"] = cs
-    points = np.concatenate(pts_l)
     stats.update(
-        points=int(points.shape[0]),
+        points=int(len(buf.points)),
         time_decode_s=t_dec,
         time_triangulate_s=t_tri,
         time_s=time.perf_counter() - t0,
     )
     return DecodedCloud(
-        points_base=points,
-        colors=np.concatenate(col_l),
-        cam_id=np.concatenate(cam_l),
-        pixel_index=np.concatenate(pix_l),
-        quality=np.concatenate(q_l),
+        points_base=buf.points,
+        colors=buf.colors,
+        cam_id=buf.cam_id,
+        pixel_index=buf.pixel_index,
+        quality=buf.quality,
         image_size=(W, H),
         stats=stats,
     )
-
-
-def _shifted_decode(dec: CameraDecode, pix: np.ndarray, dx: float) -> CameraDecode:
-    """A copy of ``dec`` valid only at ``pix`` with the column code shifted by ``dx`` (sensitivity probe)."""
-    valid = np.zeros_like(dec.valid)
-    valid.reshape(-1)[pix] = True
-    px = np.full_like(dec.proj_x, np.nan)
-    px.reshape(-1)[pix] = dec.proj_x.reshape(-1)[pix] + np.float32(dx)
-    return replace(dec, valid=valid, proj_x=px)
 
 
 __all__ = [

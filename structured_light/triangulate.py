@@ -3,20 +3,32 @@
 Two ways the paper's rig allows:
 
 * **camera-projector**: the camera ray of a pixel against the projector
-  *column plane* of its decoded column (``mode='plane'``, the row code only
-  checks the result), or the closest point between the camera ray and the
-  projector ray of the decoded (column, row) (``mode='ray'``);
-* **camera-camera**: each pixel of one camera is matched to the sub-pixel
-  position in the other camera that carries the same continuous projector code
-  (Newton iterations on the bilinearly interpolated code maps), then the midpoint
-  of the two rays.
+  *column plane* of its decoded column (``mode='plane'``; the plane's normal is
+  linear in the column, ``n(x) = R0 - x_n R2`` in the camera frame with
+  ``x_n`` the normalised projector column, and the row code gives the distance
+  of the point from the projector ray, the ray gap), or the closest point
+  between the camera ray and the projector ray of the decoded (column, row)
+  (``mode='ray'``);
+* **camera-camera**: the other camera's code maps are inverted once into a
+  table over the projector pixels (:func:`stereo_table`: at each projector pixel
+  the other camera's undistorted ray with that code); each pixel of this camera
+  reads the table bilinearly at its continuous code, and the two rays meet at
+  their midpoint.
 
 Lens distortion: camera rays come from a per-camera table of undistorted
 normalised coordinates (:func:`normalized_lut`), computed exactly with
 :meth:`PinholeModel.normalized_from_pixels` (OpenCV ``undistortPoints``) on a grid
 every ``LUT_STEP`` px and interpolated bilinearly in between (error about 3e-4 px
-on the reference lens, 2e-5 mm at 500 mm). The projector's (decoded) coordinates
-are undistorted the same way when it has distortion.
+on the reference lens, 2e-5 mm at 500 mm). A projector with distortion gets an
+exact table at its integer pixels (:func:`projector_undistortion_table`), read
+bilinearly at the decoded sub-pixel (column, row). Both tables are cached per
+calibration.
+
+The per-pixel work runs in compiled loops (:mod:`structured_light._kernels`)
+over the valid pixels only, in float64 arithmetic, writing the cloud arrays in
+place (:func:`triangulate_camera`); :func:`triangulate_projector_pixels` and
+:func:`ray_ray_midpoint` are the plain numpy float64 versions of the same
+geometry for arbitrary correspondences.
 
 Frames: ``*_cam`` device frame of a camera (OpenCV, mm), ``*_base`` robot base.
 """
@@ -26,12 +38,14 @@ from __future__ import annotations
 import logging
 import os
 import tempfile
+from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING
 
 import cv2
 import numpy as np
 
+from structured_light import _kernels as K
 from structured_light.camera import PinholeModel
 from structured_light.checks import check_points
 from structured_light.cloud import DecodedCloud
@@ -44,21 +58,43 @@ log = logging.getLogger(__name__)
 #: Grid spacing (px) of the exact undistortion samples behind the ray tables.
 LUT_STEP = 8
 
-_LUT_CACHE: dict[bytes, tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]] = {}
+#: Per-calibration tables (ray tables, projector undistortion), keyed by the device's parameters.
+_LUT_CACHE: dict[bytes, np.ndarray] = {}
+
+#: Triangulation methods of :func:`triangulate_camera`, by kernel code.
+METHOD_CODES = {"projector": 0, "stereo": 1, "both": 2}
 
 
-def _lut_key(cam: PinholeModel) -> bytes:
-    return cam.K.tobytes() + cam.dist.tobytes() + np.array([cam.width, cam.height]).tobytes()
+def _lut_key(cam: PinholeModel, kind: str) -> bytes:
+    return kind.encode() + cam.K.tobytes() + cam.dist.tobytes() + np.array([cam.width, cam.height]).tobytes()
 
 
-def _coarse_grid(cam: PinholeModel) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """(gu, gv, grid, lut): grid sample positions, (nv, nu, 2) exact normalised coords, full LUT."""
-    key = _lut_key(cam)
+def _cache_put(key: bytes, value: np.ndarray) -> np.ndarray:
+    if len(_LUT_CACHE) > 8:
+        _LUT_CACHE.clear()
+    value.setflags(write=False)
+    _LUT_CACHE[key] = value
+    return value
+
+
+def normalized_lut(cam: PinholeModel) -> np.ndarray:
+    """(H, W, 2) float32 undistorted normalised coordinates (x/z, y/z) of every pixel centre.
+
+    Cached per calibration (intrinsics, distortion, size); read-only.
+    """
+    key = _lut_key(cam, "cam")
     hit = _LUT_CACHE.get(key)
     if hit is not None:
         return hit
-    s = LUT_STEP
     W, H = cam.width, cam.height
+    if not cam.has_distortion:
+        Kinv = np.linalg.inv(cam.K)
+        uu, vv = np.meshgrid(np.arange(W, dtype=np.float64), np.arange(H, dtype=np.float64))
+        lut = np.empty((H, W, 2), np.float32)
+        lut[..., 0] = Kinv[0, 0] * uu + Kinv[0, 1] * vv + Kinv[0, 2]
+        lut[..., 1] = Kinv[1, 1] * vv + Kinv[1, 2]
+        return _cache_put(key, lut)
+    s = LUT_STEP
     nu = -(-W // s) + 2
     nv = -(-H // s) + 2
     # sample positions chosen so that cv2.resize's pixel-centre convention lines up:
@@ -68,53 +104,22 @@ def _coarse_grid(cam: PinholeModel) -> tuple[np.ndarray, np.ndarray, np.ndarray,
     G = np.stack(np.meshgrid(gu, gv), axis=-1).reshape(-1, 2)
     grid = cam.normalized_from_pixels(G, iterations=40).reshape(nv, nu, 2)
     full = cv2.resize(grid.astype(np.float32), (nu * s, nv * s), interpolation=cv2.INTER_LINEAR)
-    lut = np.ascontiguousarray(full[s : s + H, s : s + W])
-    if len(_LUT_CACHE) > 8:
-        _LUT_CACHE.clear()
-    _LUT_CACHE[key] = (gu, gv, grid, lut)
-    return _LUT_CACHE[key]
+    return _cache_put(key, np.ascontiguousarray(full[s : s + H, s : s + W]))
 
 
-def normalized_lut(cam: PinholeModel) -> np.ndarray:
-    """(H, W, 2) float32 undistorted normalised coordinates (x/z, y/z) of every pixel centre.
+def projector_undistortion_table(projector: PinholeModel) -> np.ndarray:
+    """(height, width, 2) float64 exact undistorted normalised coordinates of the projector's pixel centres.
 
-    Cached per calibration (intrinsics, distortion, size).
+    Cached per calibration; read-only. The triangulation reads it bilinearly at
+    decoded sub-pixel coordinates (error below 1e-8 in normalised units for the
+    distortions of this project's projectors).
     """
-    if not cam.has_distortion:
-        Kinv = np.linalg.inv(cam.K)
-        u = np.arange(cam.width, dtype=np.float64)
-        v = np.arange(cam.height, dtype=np.float64)
-        uu, vv = np.meshgrid(u, v)
-        out = np.empty((cam.height, cam.width, 2), np.float32)
-        out[..., 0] = Kinv[0, 0] * uu + Kinv[0, 1] * vv + Kinv[0, 2]
-        out[..., 1] = Kinv[1, 1] * vv + Kinv[1, 2]
-        return out
-    return _coarse_grid(cam)[3]
-
-
-def normalized_at(cam: PinholeModel, pixels: np.ndarray) -> np.ndarray:
-    """(N, 2) float64 undistorted normalised coordinates of sub-pixel positions.
-
-    Bilinear interpolation of the exact undistortion grid (see module doc); exact
-    (no interpolation) when the device has no distortion.
-    """
-    px = np.asarray(pixels, dtype=np.float64).reshape(-1, 2)
-    if not cam.has_distortion:
-        Kinv = np.linalg.inv(cam.K)
-        return px @ Kinv[:2, :2].T + Kinv[:2, 2]
-    gu, gv, grid, _ = _coarse_grid(cam)
-    s = float(LUT_STEP)
-    fu = (px[:, 0] - gu[0]) / s
-    fv = (px[:, 1] - gv[0]) / s
-    iu = np.clip(np.floor(fu).astype(np.int64), 0, len(gu) - 2)
-    iv = np.clip(np.floor(fv).astype(np.int64), 0, len(gv) - 2)
-    au = (fu - iu)[:, None]
-    av = (fv - iv)[:, None]
-    g00 = grid[iv, iu]
-    g01 = grid[iv, iu + 1]
-    g10 = grid[iv + 1, iu]
-    g11 = grid[iv + 1, iu + 1]
-    return (g00 * (1 - au) + g01 * au) * (1 - av) + (g10 * (1 - au) + g11 * au) * av
+    key = _lut_key(projector, "proj")
+    hit = _LUT_CACHE.get(key)
+    if hit is not None:
+        return hit
+    tab = projector.normalized_from_pixels(projector.pixel_grid(), iterations=40)
+    return _cache_put(key, tab.reshape(projector.height, projector.width, 2).astype(np.float64))
 
 
 def ray_ray_midpoint(
@@ -255,98 +260,198 @@ def to_base(cam: PinholeModel, points_cam: np.ndarray) -> np.ndarray:
     return points_cam @ T[:3, :3].T + T[:3, 3]
 
 
-def _bilinear_codes(
-    X: np.ndarray, Y: np.ndarray, u: np.ndarray, v: np.ndarray
-) -> tuple[np.ndarray, ...]:
-    """Bilinear values and Jacobian of two code maps at sub-pixel (u, v); NaN if a corner is invalid."""
-    H, W = X.shape
-    u = np.where(np.isfinite(u), u, -1e6)
-    v = np.where(np.isfinite(v), v, -1e6)
-    u0 = np.clip(np.floor(u), 0, W - 2).astype(np.int64)
-    v0 = np.clip(np.floor(v), 0, H - 2).astype(np.int64)
-    fu = (u - u0).astype(np.float32)
-    fv = (v - v0).astype(np.float32)
-    f00 = v0 * W + u0
-    Xf = X.reshape(-1)
-    Yf = Y.reshape(-1)
-    out = []
-    for M in (Xf, Yf):
-        a = M[f00]
-        b = M[f00 + 1]
-        c = M[f00 + W]
-        d = M[f00 + W + 1]
-        val = (a * (1 - fu) + b * fu) * (1 - fv) + (c * (1 - fu) + d * fu) * fv
-        du = (b - a) * (1 - fv) + (d - c) * fv
-        dv = (c - a) * (1 - fu) + (d - b) * fu
-        out += [val, du, dv]
-    return tuple(out)
+def _projector_constants(cam: PinholeModel, projector: PinholeModel) -> tuple:
+    """Kernel arguments of the camera-projector geometry: (R, t, intrinsics, undistortion table, has_distortion)."""
+    R, t = _relative(projector, cam)
+    Kp = projector.K
+    pk = np.array([Kp[0, 0], Kp[1, 1], Kp[0, 2], Kp[1, 2], Kp[0, 1]], np.float64)
+    if projector.has_distortion:
+        und = projector_undistortion_table(projector)
+    else:
+        und = np.zeros((2, 2, 2), np.float64)
+    return np.ascontiguousarray(R), np.ascontiguousarray(t), pk, und, bool(projector.has_distortion)
 
 
-def match_codes(
-    dec_a: CameraDecode,
-    dec_b: CameraDecode,
-    *,
-    iterations: int = 3,
-    tol_px: float = 0.05,
-) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Match pixels of camera A to sub-pixel positions of camera B with equal projector codes.
+@dataclass(frozen=True)
+class StereoPartner:
+    """The other camera of a camera-camera triangulation, seen from this camera.
 
-    For each valid pixel of A with continuous code (x, y), a pixel of B with the
-    same integer code (round(x), round(y)) starts Newton iterations on B's
-    bilinearly interpolated code maps until B's code equals (x, y).
+    Attributes:
+        table: (proj_height, proj_width, 2) float64 undistorted normalised
+            coordinates in the other camera of each projector pixel's code, NaN
+            where the other camera did not see it (:func:`stereo_table`).
+        R_ab: (3, 3) rotation of the other camera's frame into this camera's frame.
+        o_ab: (3,) the other camera's optical centre in this camera's frame, mm.
+    """
+
+    table: np.ndarray
+    R_ab: np.ndarray
+    o_ab: np.ndarray
+
+    @staticmethod
+    def of(cam: PinholeModel, other: PinholeModel, table: np.ndarray) -> StereoPartner:
+        T = cam.T_dev_base @ other.T_base_dev
+        return StereoPartner(table, np.ascontiguousarray(T[:3, :3]), np.ascontiguousarray(T[:3, 3]))
+
+
+def stereo_table(cam: PinholeModel, dec: CameraDecode, *, max_std_px: float = 0.5) -> np.ndarray:
+    """Invert a camera's decoded code maps over the projector pixels.
+
+    Every valid pixel of ``dec`` votes for the projector pixel nearest its
+    (column, row) code, moved onto that projector pixel with the inverse of the
+    local Jacobian of the code maps; the votes of a projector pixel are averaged
+    and dropped when they spread more than ``max_std_px``.
 
     Args:
-        dec_a: Decode of camera A (needs column and row codes).
-        dec_b: Decode of camera B.
-        iterations: Newton iterations.
-        tol_px: Final code residual allowed, projector px.
+        cam: The camera that ``dec`` belongs to.
+        dec: Its decode (needs column and row codes).
+        max_std_px: Largest RMS spread of the votes of one projector pixel, camera px.
 
     Returns:
-        ``(pix_a, uv_b, residual)``: (M,) flat pixel indices in A, (M, 2) float64
-        sub-pixel (u, v) in B, (M,) float32 final code residual in projector px.
+        (proj_height, proj_width, 2) float64 undistorted normalised coordinates
+        (x/z, y/z) in ``cam`` of each projector pixel's code, NaN where no vote.
     """
-    pw, ph = dec_b.proj_size
-    Xb, Yb = dec_b.proj_x, dec_b.proj_y
-    Hb, Wb = Xb.shape
-    vb = np.flatnonzero(dec_b.valid.reshape(-1) & np.isfinite(Yb.reshape(-1)))
-    if vb.size == 0:
-        return np.zeros(0, np.int64), np.zeros((0, 2)), np.zeros(0, np.float32)
-    cell_b = (
-        np.clip(np.rint(Yb.reshape(-1)[vb]), 0, ph - 1).astype(np.int64) * pw
-        + np.clip(np.rint(Xb.reshape(-1)[vb]), 0, pw - 1).astype(np.int64)
-    )
-    rep = np.full(pw * ph, -1, np.int64)
-    rep[cell_b] = vb
-    Xa = dec_a.proj_x.reshape(-1)
-    Ya = dec_a.proj_y.reshape(-1)
-    pa = np.flatnonzero(dec_a.valid.reshape(-1) & np.isfinite(Ya))
-    xa = Xa[pa]
-    ya = Ya[pa]
-    cell_a = np.clip(np.rint(ya), 0, ph - 1).astype(np.int64) * pw + np.clip(np.rint(xa), 0, pw - 1).astype(np.int64)
-    r = rep[cell_a]
-    keep = r >= 0
-    pa, xa, ya, r = pa[keep], xa[keep], ya[keep], r[keep]
-    u = (r % Wb).astype(np.float32)
-    v = (r // Wb).astype(np.float32)
-    res = np.full(pa.size, np.inf, np.float32)
-    for _ in range(iterations):
-        X, Xu, Xv, Y, Yu, Yv = _bilinear_codes(Xb, Yb, u, v)
-        rx = xa - X
-        ry = ya - Y
-        det = Xu * Yv - Xv * Yu
-        det = np.where(np.abs(det) < 1e-6, np.nan, det)
-        du = (Yv * rx - Xv * ry) / det
-        dv = (-Yu * rx + Xu * ry) / det
-        np.clip(du, -3.0, 3.0, out=du)
-        np.clip(dv, -3.0, 3.0, out=dv)
-        u = u + du
-        v = v + dv
-    X, _, _, Y, _, _ = _bilinear_codes(Xb, Yb, u, v)
-    res = np.hypot(xa - X, ya - Y)
-    inside = (u >= 0) & (u <= Wb - 1) & (v >= 0) & (v <= Hb - 1)
-    ok = inside & (res <= tol_px)
-    return pa[ok], np.stack([u[ok], v[ok]], axis=1).astype(np.float64), res[ok].astype(np.float32)
+    if not max_std_px > 0:
+        raise ValueError(f"max_std_px must be > 0, got {max_std_px}")
+    pw, ph = dec.proj_size
+    W, H = dec.image_size
+    if (W, H) != (cam.width, cam.height):
+        raise ValueError(f"decode is {W}x{H} but {cam.name} is {cam.width}x{cam.height}")
+    lut = normalized_lut(cam)
+    table = np.empty((ph, pw, 2), np.float64)
+    K.stereo_table(dec.proj_x.reshape(-1), dec.proj_y.reshape(-1), dec.reasons.reshape(-1), W,
+                   lut[..., 0], lut[..., 1], pw, ph, float(max_std_px), table)
+    return table
 
+
+@dataclass(frozen=True)
+class CloudBuffers:
+    """Preallocated arrays of a :class:`DecodedCloud` that :func:`triangulate_camera` writes into.
+
+    Attributes:
+        points: (N, 3) float64 base-frame points, mm.
+        pixel_index: (N,) int64 flat pixel index ``v * W + u``.
+        colors: (N, 3) float32 grey in [0, 1].
+        quality: (N,) float32 in [0, 1].
+        cam_id: (N,) int8 camera index.
+    """
+
+    points: np.ndarray
+    pixel_index: np.ndarray
+    colors: np.ndarray
+    quality: np.ndarray
+    cam_id: np.ndarray
+
+    @staticmethod
+    def allocate(n: int) -> CloudBuffers:
+        return CloudBuffers(
+            points=np.empty((n, 3), np.float64),
+            pixel_index=np.empty(n, np.int64),
+            colors=np.empty((n, 3), np.float32),
+            quality=np.empty(n, np.float32),
+            cam_id=np.empty(n, np.int8),
+        )
+
+
+def triangulate_camera(
+    cam: PinholeModel,
+    projector: PinholeModel,
+    dec: CameraDecode,
+    *,
+    method: str = "projector",
+    mode: str = "plane",
+    max_ray_gap_mm: float = 0.5,
+    partner: StereoPartner | None = None,
+    alpha: float = 1.0,
+    out: CloudBuffers | None = None,
+    offset: int = 0,
+    cam_id: int = 0,
+    contrast_full_quality: float = 64.0 / 255.0,
+) -> tuple[int, int, int]:
+    """Triangulate the valid pixels of one camera (in pixel order) into base-frame points.
+
+    Args:
+        cam: The camera of ``dec``.
+        projector: The projector.
+        dec: The camera's decode.
+        method: ``projector`` (camera ray against the projector column plane, or
+            ray-ray with ``mode='ray'``), ``stereo`` (ray-ray midpoint with the
+            partner camera; needs ``partner``) or ``both`` (the projector depth
+            fused along the camera ray with the stereo depth where a match
+            exists: ``alpha z_p + (1 - alpha) z_s``; pixels whose two depths
+            differ by more than ``max_ray_gap_mm`` are rejected).
+        mode: ``plane`` or ``ray`` camera-projector triangulation.
+        max_ray_gap_mm: Points whose rays miss by more than this are rejected, mm.
+        partner: The other camera's code table (``stereo`` / ``both``).
+        alpha: Weight of the projector depth in ``both``.
+        out: Arrays to write the points into from index ``offset``; None only counts.
+        offset: First index written in ``out``.
+        cam_id: Camera id written with the points.
+        contrast_full_quality: White - black (fraction of full scale) that gives
+            full quality; quality = contrast term * (1 - gap / max gap) * (1 if
+            the column was refined to sub-pixel else 0.5).
+
+    Returns:
+        ``(points, rejected, stereo_matches)``: points written (or that would
+        be), valid pixels rejected by the ray gap or the depth disagreement, and
+        pixels with a stereo match.
+
+    Raises:
+        ValueError: unknown method or mode, a missing partner, or output arrays too short.
+    """
+    if method not in METHOD_CODES:
+        raise ValueError(f"method must be one of {', '.join(METHOD_CODES)}, got {method!r}")
+    if mode not in ("plane", "ray"):
+        raise ValueError(f"mode must be 'plane' or 'ray', got {mode!r}")
+    if not max_ray_gap_mm > 0:
+        raise ValueError(f"max_ray_gap_mm must be > 0, got {max_ray_gap_mm}")
+    if method != "projector" and partner is None:
+        raise ValueError(f"method {method!r} needs the partner camera's stereo table")
+    W, H = dec.image_size
+    if (W, H) != (cam.width, cam.height):
+        raise ValueError(f"decode is {W}x{H} but {cam.name} is {cam.width}x{cam.height}")
+    R, t, pk, und, has_dist = _projector_constants(cam, projector)
+    if partner is None:
+        partner = StereoPartner(np.full((2, 2, 2), np.nan), np.eye(3), np.zeros(3))
+    Tb = cam.T_base_dev
+    write = out is not None
+    if out is None:
+        out = CloudBuffers.allocate(0)
+    lut = normalized_lut(cam).reshape(-1)
+    n, n_rej, n_st = K.triangulate(
+        METHOD_CODES[method], dec.proj_x.reshape(-1), dec.proj_y.reshape(-1), dec.reasons.reshape(-1), lut,
+        R, t, pk, und, has_dist, mode == "ray",
+        partner.table, partner.R_ab, partner.o_ab, float(alpha), float(max_ray_gap_mm),
+        np.ascontiguousarray(Tb[:3, :3]), np.ascontiguousarray(Tb[:3, 3]),
+        dec.white_raw.reshape(-1), dec.contrast_raw.reshape(-1), dec.refined.reshape(-1),
+        1.0 / dec.full_scale, float(contrast_full_quality),
+        write and len(out.points) > 0, int(offset),
+        out.points, out.pixel_index, out.colors, out.quality, out.cam_id, np.int8(cam_id),
+    )
+    if write and offset + n > len(out.points):
+        raise ValueError(f"output arrays hold {len(out.points)} points, {offset + n} needed")
+    return int(n), int(n_rej), int(n_st)
+
+
+def depth_sensitivity_ratio(
+    cam: PinholeModel, projector: PinholeModel, dec: CameraDecode, partner: StereoPartner, *, step_px: int = 37
+) -> np.ndarray:
+    """Ratios of stereo to projector depth change for a +1 projector-column code error, sampled.
+
+    On a pixel grid every ``step_px`` px: the change of the stereo depth when
+    this camera's column code is off by one projector pixel, over the change of
+    the camera-projector (plane) depth. Used to weight the two depths in
+    ``both``.
+
+    Returns:
+        (M,) float64 finite ratios.
+    """
+    W, _ = dec.image_size
+    R, t, pk, und, has_dist = _projector_constants(cam, projector)
+    return K.depth_sensitivity_ratio(
+        dec.proj_x.reshape(-1), dec.proj_y.reshape(-1), dec.reasons.reshape(-1), normalized_lut(cam).reshape(-1),
+        W, int(step_px), R, t, pk, und, has_dist, partner.table, partner.R_ab, partner.o_ab, 1.0,
+    )
 
 def write_cloud_ply(cloud: DecodedCloud, path: str | os.PathLike) -> Path:
     """Write a cloud as binary PLY (atomically: temporary file + rename).

@@ -1,0 +1,672 @@
+"""Compiled inner loops of the Gray-code decoder and the triangulator (numba, nopython, nogil).
+
+Everything here is a plain loop over image rows (or image columns, walked with a
+stride) that touches each input once and keeps its state in a few row buffers,
+so a 2592x1944 camera costs a few tens of milliseconds per step. The kernels
+release the GIL: :func:`structured_light.decode.decode_capture` runs the two
+cameras in two threads. ``cache=True`` keeps the compiled code in
+``__pycache__`` so only the first call on a machine pays the compilation.
+
+The public, documented entry points are in :mod:`structured_light.decode` and
+:mod:`structured_light.triangulate`; the conventions (reason bits, pixel
+centres at integers, frames) are the ones documented there.
+
+Reason bits (``structured_light.cloud.INVALID_REASONS`` order): 1 shadow,
+2 low_bit_contrast, 4 saturated, 8 code_outside, 16 inconsistent, 32 ray_gap.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numba as nb
+import numpy as np
+
+_JIT = dict(nogil=True, cache=True)
+
+R_SHADOW = 1
+R_LOW = 2
+R_SAT = 4
+R_OUTSIDE = 8
+R_INCONS = 16
+
+
+# ---------------------------------------------------------------------- bits
+@nb.njit(inline="always", **_JIT)
+def _axis_row(stack, v, pos, neg, thr_row, use_thr, unc_thr, robust, ld, lg, code, prev, nunc):
+    """Binary code, uncertain-bit count of one image row for one Gray axis (MSB first)."""
+    W = code.size
+    ti = np.int32(math.ceil(unc_thr))  # |d| < unc_thr for integer d
+    for u in range(W):
+        code[u] = 0
+        prev[u] = 0
+        nunc[u] = 0
+    for k in range(pos.size):
+        P = stack[pos[k], v]
+        Q = thr_row if use_thr else stack[neg[k], v]
+        if not robust:
+            for u in range(W):
+                p = np.int32(P[u])
+                q = np.int32(Q[u])
+                b = prev[u] ^ np.int32(p > q)
+                prev[u] = b
+                code[u] = (code[u] << 1) | b
+                nunc[u] += np.int32(abs(p - q) < ti)
+        else:
+            for u in range(W):
+                p = np.float32(P[u])
+                q = np.float32(Q[u])
+                L_d = ld[u]
+                L_g = lg[u]
+                if L_d > L_g:
+                    g = np.int32(p > q)
+                    certain = abs(p - q) >= unc_thr
+                else:
+                    zero = (p <= L_d) and (q >= L_g)
+                    one = (p >= L_g) and (q <= L_d)
+                    g = np.int32(one)
+                    certain = zero or one
+                b = prev[u] ^ g
+                prev[u] = b
+                code[u] = (code[u] << 1) | b
+                if not certain:
+                    nunc[u] += 1
+
+
+@nb.njit(inline="always", **_JIT)
+def _finish_axis(code, nunc, clip, r, off, size, max_unc):
+    for u in range(code.size):
+        c = code[u] - off
+        if nunc[u] > max_unc:
+            r[u] |= R_SAT if clip[u] else R_LOW
+        if c < 0 or c >= size:
+            r[u] |= R_OUTSIDE
+        code[u] = c
+
+
+@nb.njit(**_JIT)
+def decode_gray(
+    stack, white_i, black_i, thr_img, use_thr,
+    pos_x, neg_x, off_x, size_x, pos_y, neg_y, off_y, size_y,
+    min_contrast, unc_thr, max_unc, vmax,
+    robust, rob_frames, rob_b, rob_m,
+    code_x, code_y, reasons, med_x, med_y,
+):  # pragma: no cover - compiled
+    """Gray-code bits of both axes, validity reasons and the median-filter inputs.
+
+    One pass over the image rows, all Gray frames of a row in cache. Writes
+    ``code_x``/``code_y`` (int16, centring offset removed, -1 on shadow),
+    ``reasons`` (uint8 bits: shadow, low bit contrast / saturated, outside) and
+    ``med_x``/``med_y`` (uint16 ``code + 1`` where no reason, else 0). Returns
+    the number of white-clipped pixels.
+    """
+    n, H, W = stack.shape
+    cx = np.empty(W, np.int32)
+    cy = np.empty(W, np.int32)
+    prev = np.empty(W, np.int32)
+    nunc = np.empty(W, np.int32)
+    ld = np.zeros(W, np.float32)
+    lg = np.zeros(W, np.float32)
+    r = np.empty(W, np.uint8)
+    clip = np.empty(W, np.bool_)
+    has_y = size_y > 0
+    inv_1mb = np.float32(1.0 / (1.0 - rob_b))
+    g_fac = np.float32(2.0 / (1.0 - rob_b * rob_b))
+    bf = np.float32(rob_b)
+    n_clip = 0
+    for v in range(H):
+        wr = stack[white_i, v]
+        br = stack[black_i, v]
+        for u in range(W):
+            w = np.int32(wr[u])
+            b = np.int32(br[u])
+            c = w - b if w > b else 0
+            r[u] = R_SHADOW if c < min_contrast else 0
+            clip[u] = w >= vmax
+            if clip[u]:
+                n_clip += 1
+        if robust:
+            for u in range(W):
+                lmax = np.float32(stack[rob_frames[0], v, u])
+                lmin = lmax
+                for f in range(1, rob_frames.size):
+                    x = np.float32(stack[rob_frames[f], v, u])
+                    lmax = max(lmax, x)
+                    lmin = min(lmin, x)
+                ld[u] = (lmax - lmin) * inv_1mb
+                lg[u] = max(g_fac * (lmin - bf * lmax), np.float32(0.0))
+                if ld[u] < rob_m:
+                    r[u] |= R_LOW
+        thr_row = thr_img[v] if use_thr else wr
+        _axis_row(stack, v, pos_x, neg_x, thr_row, use_thr, unc_thr, robust, ld, lg, cx, prev, nunc)
+        _finish_axis(cx, nunc, clip, r, off_x, size_x, max_unc)
+        if has_y:
+            _axis_row(stack, v, pos_y, neg_y, thr_row, use_thr, unc_thr, robust, ld, lg, cy, prev, nunc)
+            _finish_axis(cy, nunc, clip, r, off_y, size_y, max_unc)
+        for u in range(W):
+            shadow = (r[u] & R_SHADOW) != 0
+            ok = r[u] == 0
+            reasons[v, u] = r[u]
+            code_x[v, u] = -1 if shadow else cx[u]
+            med_x[v, u] = cx[u] + 1 if ok else 0
+            if has_y:
+                code_y[v, u] = -1 if shadow else cy[u]
+                med_y[v, u] = cy[u] + 1 if ok else 0
+    return n_clip
+
+
+@nb.njit(**_JIT)
+def consistency(code_x, med_x, code_y, med_y, has_y, reasons, max_px):  # pragma: no cover - compiled
+    """Flag pixels whose integer code is more than ``max_px`` from its 5x5 median (``med - 1``)."""
+    H, W = reasons.shape
+    for v in range(H):
+        for u in range(W):
+            if reasons[v, u] != 0:
+                continue
+            bad = abs(np.int32(code_x[v, u]) - (np.int32(med_x[v, u]) - 1)) > max_px
+            if has_y and abs(np.int32(code_y[v, u]) - (np.int32(med_y[v, u]) - 1)) > max_px:
+                bad = True
+            if bad:
+                reasons[v, u] |= R_INCONS
+
+
+# -------------------------------------------------------------- stripe edges
+@nb.njit(inline="always", **_JIT)
+def _edge_value(c, s, prev, n, e_s, e_pos, e_val, j, max_span):
+    """Sub-pixel coordinate of a pixel (code ``c`` at sample ``s``) whose last edge on its line is ``prev``.
+
+    Edge ``i`` of line ``j`` sits at pair (e_s[j, i], e_s[j, i] + 1), position
+    ``e_pos[j, i]``, projector coordinate ``e_val[j, i]``. Returns (value, refined).
+    """
+    if 0 <= prev < n - 1:
+        dvl = e_val[j, prev + 1] - e_val[j, prev]
+        span = e_pos[j, prev + 1] - e_pos[j, prev]
+        if (dvl == 1.0 or dvl == -1.0) and span > 0 and span <= max_span:
+            if min(e_val[j, prev], e_val[j, prev + 1]) + 0.5 == c:
+                return e_val[j, prev] + dvl / span * (s - e_pos[j, prev]), True
+    for side in range(2):
+        a = prev if side == 0 else prev + 1
+        b = prev - 1 if side == 0 else prev + 2
+        if a < 0 or a >= n or b < 0 or b >= n:
+            continue
+        if abs(e_val[j, a] - c) != 0.5 or abs(e_val[j, a] - e_val[j, b]) != 1.0:
+            continue
+        sp = abs(e_pos[j, a] - e_pos[j, b])
+        dist = abs(s - e_pos[j, a])
+        if not (sp > 0 and sp <= max_span and dist <= 2.0 * sp):
+            continue
+        ext = e_val[j, a] + (e_val[j, a] - e_val[j, b]) * dist / sp
+        return min(max(ext, c - 0.5), c + 0.5), True
+    return c, False
+
+
+@nb.njit(**_JIT)
+def edge_offsets(code, reasons, stack, pos, neg, thr_img, use_thr, tbit, along_rows, t_out):  # pragma: no cover
+    """Sub-pixel position in [0, 1] of the stripe edge between each pixel and its next neighbour.
+
+    Pairs are (v, u)-(v, u + 1) when ``along_rows`` else (v, u)-(v + 1, u). A
+    pair is an edge when both pixels have no reason and their codes differ by
+    one; the position is the zero crossing of ``pattern - inverse`` (or
+    ``pattern - (white + black) / 2``) of the one Gray bit that changes there
+    (``tbit[min code]``, index into ``pos``/``neg``), linearly interpolated.
+    ``t_out`` is -1 where there is no edge.
+    """
+    H, W = code.shape
+    dv = 0 if along_rows else 1
+    du = 1 if along_rows else 0
+    for v in range(H):
+        for u in range(W):
+            t_out[v, u] = -1.0
+            v1 = v + dv
+            u1 = u + du
+            if v1 >= H or u1 >= W:
+                continue
+            if reasons[v, u] != 0 or reasons[v1, u1] != 0:
+                continue
+            c0 = np.int32(code[v, u])
+            c1 = np.int32(code[v1, u1])
+            d = c1 - c0
+            if d != 1 and d != -1:
+                continue
+            k = tbit[min(c0, c1)]
+            fp = pos[k]
+            if use_thr:
+                a0 = np.float32(stack[fp, v, u]) - np.float32(thr_img[v, u])
+                a1 = np.float32(stack[fp, v1, u1]) - np.float32(thr_img[v1, u1])
+            else:
+                fn = neg[k]
+                a0 = np.float32(stack[fp, v, u]) - np.float32(stack[fn, v, u])
+                a1 = np.float32(stack[fp, v1, u1]) - np.float32(stack[fn, v1, u1])
+            den = a0 - a1
+            if den == 0:
+                den = np.float32(1.0)
+            t = a0 / den
+            t_out[v, u] = min(max(t, np.float32(0.0)), np.float32(1.0))
+
+
+@nb.njit(**_JIT)
+def interp_rows(code, reasons, t_edge, max_span, value, refined, ref_bit):  # pragma: no cover - compiled
+    """Interpolate the column code between consecutive stripe edges along each image row.
+
+    ``t_edge[v, u]``: edge position between (v, u) and (v, u + 1) in [0, 1], -1
+    for none; an edge is used when both its pixels have no reason. A pixel
+    after edge ``i`` and up to the next edge takes the line through edges ``i``
+    and ``i + 1`` when their coordinates differ by one, their distance is in
+    (0, ``max_span``] and the pixel's code is the one between them; otherwise it
+    is extrapolated from the nearest usable edge with the spacing of the edge
+    next to it on that side (up to twice that spacing away, clamped to the
+    pixel's code +- 0.5); otherwise it keeps its integer code. ``value`` gets
+    NaN where the pixel has a reason; ``ref_bit`` is set in ``refined`` where refined.
+    """
+    H, W = code.shape
+    e_s = np.empty((1, W), np.int32)
+    e_pos = np.empty((1, W), np.float64)
+    e_val = np.empty((1, W), np.float64)
+    nan = np.float32(np.nan)
+    for v in range(H):
+        n = 0
+        for u in range(W - 1):
+            t = t_edge[v, u]
+            if t >= 0 and reasons[v, u] == 0 and reasons[v, u + 1] == 0:
+                c0 = code[v, u]
+                c1 = code[v, u + 1]
+                e_s[0, n] = u
+                e_pos[0, n] = u + np.float64(t)
+                e_val[0, n] = min(c0, c1) + 0.5
+                n += 1
+        prev = -1
+        for u in range(W):
+            if reasons[v, u] != 0:
+                value[v, u] = nan
+                continue
+            while prev + 1 < n and e_s[0, prev + 1] + 1 <= u:
+                prev += 1
+            val, ok = _edge_value(np.float64(code[v, u]), u, prev, n, e_s, e_pos, e_val, 0, max_span)
+            value[v, u] = np.float32(val)
+            if ok:
+                refined[v, u] |= ref_bit
+
+
+@nb.njit(**_JIT)
+def codes_to_values(code, reasons, value):  # pragma: no cover - compiled
+    """Integer codes as float32 coordinates (no sub-pixel step); NaN where the pixel has a reason."""
+    for i in range(code.size):
+        value[i] = np.float32(code[i]) if reasons[i] == 0 else np.float32(np.nan)
+
+
+@nb.njit(**_JIT)
+def finalize(reasons, refined, px, py, has_y, primary_lut, primary, counts):  # pragma: no cover - compiled
+    """Primary reason per pixel, counts, NaN in ``px``/``py`` where not valid.
+
+    ``counts``: [0..5] primary-reason counts, [6] valid, [7] refined x among
+    valid, [8] refined y among valid.
+    """
+    for i in range(reasons.size):
+        r = reasons[i]
+        k = primary_lut[r]
+        primary[i] = k
+        if r == 0:
+            counts[6] += 1
+            if refined[i] & 1:
+                counts[7] += 1
+            if refined[i] & 2:
+                counts[8] += 1
+        else:
+            counts[k] += 1
+            px[i] = np.nan
+            if has_y:
+                py[i] = np.nan
+
+
+# ----------------------------------------------------------- triangulation
+# Helpers take scalars and tuples only (no arrays): array arguments of a
+# non-inlined call cost reference counting per call, several times the maths.
+
+
+@nb.njit(**_JIT)
+def _cell(x, y, w, h):
+    """Corner (x0, y0) and weights (fx, fy) of a bilinear read at (x, y) of a w x h grid (linear beyond the border)."""
+    x0 = min(max(int(math.floor(x)), 0), w - 2)
+    y0 = min(max(int(math.floor(y)), 0), h - 2)
+    return x0, y0, x - x0, y - y0
+
+
+@nb.njit(**_JIT)
+def _lerp4(a, b, c, d, fx, fy):
+    """Bilinear blend of corners a (x0, y0), b (x0 + 1, y0), c (x0, y0 + 1), d (x0 + 1, y0 + 1)."""
+    return (a * (1 - fx) + b * fx) * (1 - fy) + (c * (1 - fx) + d * fx) * fy
+
+
+@nb.njit(**_JIT)
+def _rt(R, t):
+    """(3, 3) rotation and (3,) translation as a 12-tuple."""
+    return (R[0, 0], R[0, 1], R[0, 2], R[1, 0], R[1, 1], R[1, 2], R[2, 0], R[2, 1], R[2, 2], t[0], t[1], t[2])
+
+
+@nb.njit(**_JIT)
+def _projector_linear(x, y, pk):
+    """Normalised projector coordinates of a decoded (column, row) without distortion; row may be NaN."""
+    fx, fy, cx, cy, sk = pk
+    if math.isnan(y):
+        return (x - cx) / fx, np.nan
+    yn = (y - cy) / fy
+    return (x - cx - sk * yn) / fx, yn
+
+
+@nb.njit(**_JIT)
+def _plane_point(dx, dy, xp, yp, G):
+    """Camera ray (dx, dy, 1) against the projector column plane x = xp z: (X, Y, Z, ray gap, dZ/dxp).
+
+    ``G``: projector-from-camera (R, t). The gap is the distance of the point
+    from the projector ray (xp, yp, 1) (0 without a row).
+    """
+    r00, r01, r02, r10, r11, r12, r20, r21, r22, t0, t1, t2 = G
+    A = r00 * dx + r01 * dy + r02
+    B1 = r10 * dx + r11 * dy + r12
+    B = r20 * dx + r21 * dy + r22
+    den = A - xp * B
+    if abs(den) < 1e-15:
+        return np.nan, np.nan, np.nan, np.nan, np.nan
+    z = (xp * t2 - t0) / den
+    gap = 0.0
+    if not math.isnan(yp):
+        ppy = z * B1 + t1
+        ppz = z * B + t2
+        gap = abs(ppy - yp * ppz) * math.sqrt((1.0 + xp * xp) / (1.0 + xp * xp + yp * yp))
+    return z * dx, z * dy, z, gap, (t2 * A - t0 * B) / (den * den)
+
+
+@nb.njit(**_JIT)
+def _ray_ray(d1x, d1y, d1z, o2x, o2y, o2z, d2x, d2y, d2z):
+    """Closest approach of the rays (0, d1) and (o2, d2): (s, gap, midpoint x, y, z)."""
+    wx, wy, wz = -o2x, -o2y, -o2z
+    a = d1x * d1x + d1y * d1y + d1z * d1z
+    b = d1x * d2x + d1y * d2y + d1z * d2z
+    c = d2x * d2x + d2y * d2y + d2z * d2z
+    d = d1x * wx + d1y * wy + d1z * wz
+    e = d2x * wx + d2y * wy + d2z * wz
+    den = a * c - b * b
+    if den <= 1e-15 * a * c:
+        return np.nan, np.nan, np.nan, np.nan, np.nan
+    s = (b * e - c * d) / den
+    t = (a * e - b * d) / den
+    p1x, p1y, p1z = s * d1x, s * d1y, s * d1z
+    p2x, p2y, p2z = o2x + t * d2x, o2y + t * d2y, o2z + t * d2z
+    gx, gy, gz = p1x - p2x, p1y - p2y, p1z - p2z
+    gap = math.sqrt(gx * gx + gy * gy + gz * gz)
+    return s, gap, 0.5 * (p1x + p2x), 0.5 * (p1y + p2y), 0.5 * (p1z + p2z)
+
+
+@nb.njit(**_JIT)
+def _ray_point(dx, dy, xp, yp, G):
+    """Camera ray (dx, dy, 1) and projector ray (xp, yp, 1): midpoint (X, Y, Z) and gap."""
+    r00, r01, r02, r10, r11, r12, r20, r21, r22, t0, t1, t2 = G
+    # projector ray in the camera frame: centre -R^T t, direction R^T (xp, yp, 1)
+    ox = -(r00 * t0 + r10 * t1 + r20 * t2)
+    oy = -(r01 * t0 + r11 * t1 + r21 * t2)
+    oz = -(r02 * t0 + r12 * t1 + r22 * t2)
+    ex = r00 * xp + r10 * yp + r20
+    ey = r01 * xp + r11 * yp + r21
+    ez = r02 * xp + r12 * yp + r22
+    s, gap, mx, my, mz = _ray_ray(dx, dy, 1.0, ox, oy, oz, ex, ey, ez)
+    return mx, my, mz, gap
+
+
+@nb.njit(**_JIT)
+def _stereo_ray(dx, dy, xb, yb, S):
+    """Ray (dx, dy, 1) of this camera against the other camera's ray (xb, yb, 1); ``S`` = (R_ab, o_ab)."""
+    r00, r01, r02, r10, r11, r12, r20, r21, r22, o0, o1, o2 = S
+    d2x = r00 * xb + r01 * yb + r02
+    d2y = r10 * xb + r11 * yb + r12
+    d2z = r20 * xb + r21 * yb + r22
+    return _ray_ray(dx, dy, 1.0, o0, o1, o2, d2x, d2y, d2z)
+
+
+@nb.njit(**_JIT)
+def triangulate(
+    method, px, py, reasons, lut,
+    R, t, pk, p_und, p_has_dist, ray_mode,
+    table, Rab, oab, alpha, max_gap,
+    Rb, tb, white, contrast, refined, inv_full, q_contrast,
+    write, out0, pts, pix, col, qual, cam, cam_id,
+):  # pragma: no cover - compiled
+    """Triangulate the valid pixels of one camera, in pixel order.
+
+    ``method``: 0 projector, 1 stereo, 2 both (projector depth fused along the
+    camera ray with the stereo depth ``alpha z_p + (1 - alpha) z_s`` where the
+    stereo match exists; disagreement above ``max_gap`` rejects the pixel).
+    With ``write`` the points are written from index ``out0`` on: base-frame
+    points (``Rb``, ``tb``), pixel index, grey colour, quality, camera id.
+
+    Returns (points, rejected by the ray gap / disagreement, stereo matches).
+    """
+    G = _rt(R, t)
+    S = _rt(Rab, oab)
+    b00, b01, b02, b10, b11, b12, b20, b21, b22, tb0, tb1, tb2 = _rt(Rb, tb)
+    PK = (pk[0], pk[1], pk[2], pk[3], pk[4])
+    th, tw = table.shape[0], table.shape[1]
+    n = px.size
+    k = out0
+    n_out = pts.shape[0]
+    n_rej = 0
+    n_st = 0
+    use_p = method != 1
+    use_s = method != 0
+    f0 = np.float32(0.0)
+    f1 = np.float32(1.0)
+    for i in range(n):
+        if reasons[i] != 0:
+            continue
+        x = np.float64(px[i])
+        y = np.float64(py[i])
+        dx = np.float64(lut[2 * i])
+        dy = np.float64(lut[2 * i + 1])
+        gap = 0.0
+        s = np.nan
+        gs = np.nan
+        X = Y = Z = mx = my = mz = np.nan
+        if use_s and not math.isnan(y) and 0 <= x <= tw - 1 and 0 <= y <= th - 1:
+            x0, y0, fx, fy = _cell(x, y, table.shape[1], table.shape[0])
+            xb = _lerp4(table[y0, x0, 0], table[y0, x0 + 1, 0], table[y0 + 1, x0, 0], table[y0 + 1, x0 + 1, 0], fx, fy)
+            yb = _lerp4(table[y0, x0, 1], table[y0, x0 + 1, 1], table[y0 + 1, x0, 1], table[y0 + 1, x0 + 1, 1], fx, fy)
+            if not (math.isnan(xb) or math.isnan(yb)):
+                s, gs, mx, my, mz = _stereo_ray(dx, dy, xb, yb, S)
+        if use_p:
+            if p_has_dist and not math.isnan(y):
+                x0, y0, fx, fy = _cell(x, y, p_und.shape[1], p_und.shape[0])
+                xp = _lerp4(p_und[y0, x0, 0], p_und[y0, x0 + 1, 0], p_und[y0 + 1, x0, 0], p_und[y0 + 1, x0 + 1, 0], fx, fy)
+                yp = _lerp4(p_und[y0, x0, 1], p_und[y0, x0 + 1, 1], p_und[y0 + 1, x0, 1], p_und[y0 + 1, x0 + 1, 1], fx, fy)
+            else:
+                xp, yp = _projector_linear(x, y, PK)
+            if ray_mode:
+                X, Y, Z, gap = _ray_point(dx, dy, xp, yp, G)
+            else:
+                X, Y, Z, gap, _ = _plane_point(dx, dy, xp, yp, G)
+        if method == 1:
+            if math.isnan(gs):
+                continue
+            n_st += 1
+            if not (s > 0 and gs <= max_gap):
+                n_rej += 1
+                continue
+            X, Y, Z, gap = mx, my, mz, gs
+        else:
+            if method == 2 and not math.isnan(gs) and s > 0:
+                n_st += 1
+                z = np.nan if abs(s - Z) > max_gap else alpha * Z + (1.0 - alpha) * s
+                gap = max(gap, gs)
+                X, Y, Z = dx * z, dy * z, z
+            elif method == 2:
+                X, Y = dx * Z, dy * Z
+            if not (Z > 0 and gap <= max_gap):
+                n_rej += 1
+                continue
+        if write and k < n_out:
+            pts[k, 0] = b00 * X + b01 * Y + b02 * Z + tb0
+            pts[k, 1] = b10 * X + b11 * Y + b12 * Z + tb1
+            pts[k, 2] = b20 * X + b21 * Y + b22 * Z + tb2
+            pix[k] = i
+            g = min(max(np.float32(white[i] * inv_full), f0), f1)
+            col[k, 0] = g
+            col[k, 1] = g
+            col[k, 2] = g
+            qc = min(max(contrast[i] * inv_full / q_contrast, 0.0), 1.0)
+            qg = min(max(1.0 - gap / max_gap, 0.0), 1.0)
+            qs = 1.0 if refined[i] & 1 else 0.5
+            qual[k] = np.float32(qc * qg * qs)
+            cam[k] = cam_id
+        k += 1
+    return k - out0, n_rej, n_st
+
+
+@nb.njit(**_JIT)
+def depth_sensitivity_ratio(
+    px, py, reasons, lut, W, step, R, t, pk, p_und, p_has_dist, table, Rab, oab, dx_code,
+):  # pragma: no cover - compiled
+    """Stereo over projector depth change for a +``dx_code`` column shift, on a pixel grid every ``step`` px.
+
+    Returns the ratios of the pixels where both depths exist (plane mode).
+    """
+    G = _rt(R, t)
+    S = _rt(Rab, oab)
+    PK = (pk[0], pk[1], pk[2], pk[3], pk[4])
+    th, tw = table.shape[0], table.shape[1]
+    n = px.size
+    H = n // W
+    out = np.empty(((H + step - 1) // step) * ((W + step - 1) // step), np.float64)
+    m = 0
+    for v in range(step // 2, H, step):
+        for u in range(step // 2, W, step):
+            i = v * W + u
+            if reasons[i] != 0:
+                continue
+            x = np.float64(px[i])
+            y = np.float64(py[i])
+            if math.isnan(y) or not (0 <= x and x + dx_code <= tw - 1 and 0 <= y <= th - 1):
+                continue
+            dx = np.float64(lut[2 * i])
+            dy = np.float64(lut[2 * i + 1])
+            x0, y0, fx, fy = _cell(x, y, table.shape[1], table.shape[0])
+            xb0 = _lerp4(table[y0, x0, 0], table[y0, x0 + 1, 0], table[y0 + 1, x0, 0], table[y0 + 1, x0 + 1, 0], fx, fy)
+            yb0 = _lerp4(table[y0, x0, 1], table[y0, x0 + 1, 1], table[y0 + 1, x0, 1], table[y0 + 1, x0 + 1, 1], fx, fy)
+            x0, y0, fx, fy = _cell(x + dx_code, y, table.shape[1], table.shape[0])
+            xb1 = _lerp4(table[y0, x0, 0], table[y0, x0 + 1, 0], table[y0 + 1, x0, 0], table[y0 + 1, x0 + 1, 0], fx, fy)
+            yb1 = _lerp4(table[y0, x0, 1], table[y0, x0 + 1, 1], table[y0 + 1, x0, 1], table[y0 + 1, x0 + 1, 1], fx, fy)
+            s0, g0, _, _, _ = _stereo_ray(dx, dy, xb0, yb0, S)
+            s1, g1, _, _, _ = _stereo_ray(dx, dy, xb1, yb1, S)
+            if math.isnan(g0) or math.isnan(g1) or not (s0 > 0):
+                continue
+            if p_has_dist:
+                x0, y0, fx, fy = _cell(x, y, p_und.shape[1], p_und.shape[0])
+                xp = _lerp4(p_und[y0, x0, 0], p_und[y0, x0 + 1, 0], p_und[y0 + 1, x0, 0], p_und[y0 + 1, x0 + 1, 0], fx, fy)
+                yp = _lerp4(p_und[y0, x0, 1], p_und[y0, x0 + 1, 1], p_und[y0 + 1, x0, 1], p_und[y0 + 1, x0 + 1, 1], fx, fy)
+            else:
+                xp, yp = _projector_linear(x, y, PK)
+            sens = _plane_point(dx, dy, xp, yp, G)[4] / pk[0]
+            r = (s1 - s0) / (sens * dx_code)
+            if math.isfinite(r):
+                out[m] = r
+                m += 1
+    return out[:m]
+
+
+@nb.njit(**_JIT)
+def stereo_table(px, py, reasons, W, lut_u, lut_v, pw, ph, max_std_px, table):  # pragma: no cover - compiled
+    """Invert one camera's code maps: at each projector pixel, the camera position with that code.
+
+    Each valid pixel with both codes votes for the projector pixel nearest its
+    code, with its own position moved by the local inverse Jacobian of the
+    code maps (central differences, one-sided at the border of the valid
+    region) onto that projector pixel; the votes are averaged. Cells whose votes
+    spread more than ``max_std_px`` (camera px) are dropped. The table gets the
+    undistorted normalised camera coordinates of the mean position (bilinear in
+    the camera's ray table ``lut_u``/``lut_v``), NaN where no vote.
+    """
+    n = px.size
+    H = n // W
+    su = np.zeros(ph * pw, np.float64)
+    sv = np.zeros(ph * pw, np.float64)
+    sq = np.zeros(ph * pw, np.float64)
+    cnt = np.zeros(ph * pw, np.int32)
+    for v in range(H):
+        for u in range(W):
+            i = v * W + u
+            if reasons[i] != 0:
+                continue
+            X = np.float64(px[i])
+            Y = np.float64(py[i])
+            if math.isnan(Y):
+                continue
+            # horizontal derivatives
+            okl = u > 0 and reasons[i - 1] == 0
+            okr = u < W - 1 and reasons[i + 1] == 0
+            if okl and okr:
+                Xu = 0.5 * (px[i + 1] - px[i - 1])
+                Yu = 0.5 * (py[i + 1] - py[i - 1])
+            elif okr:
+                Xu = px[i + 1] - X
+                Yu = py[i + 1] - Y
+            elif okl:
+                Xu = X - px[i - 1]
+                Yu = Y - py[i - 1]
+            else:
+                continue
+            oku = v > 0 and reasons[i - W] == 0
+            okd = v < H - 1 and reasons[i + W] == 0
+            if oku and okd:
+                Xv = 0.5 * (px[i + W] - px[i - W])
+                Yv = 0.5 * (py[i + W] - py[i - W])
+            elif okd:
+                Xv = px[i + W] - X
+                Yv = py[i + W] - Y
+            elif oku:
+                Xv = X - px[i - W]
+                Yv = Y - py[i - W]
+            else:
+                continue
+            det = Xu * Yv - Xv * Yu
+            if not (abs(det) > 1e-6):
+                continue
+            gx = math.floor(X + 0.5)
+            gy = math.floor(Y + 0.5)
+            if gx < 0 or gy < 0 or gx > pw - 1 or gy > ph - 1:
+                continue
+            rx = gx - X
+            ry = gy - Y
+            du = (Yv * rx - Xv * ry) / det
+            dv = (-Yu * rx + Xu * ry) / det
+            if abs(du) > 3.0 or abs(dv) > 3.0:
+                continue
+            c = int(gy) * pw + int(gx)
+            uu = u + du
+            vv = v + dv
+            su[c] += uu
+            sv[c] += vv
+            sq[c] += uu * uu + vv * vv
+            cnt[c] += 1
+    nan = np.nan
+    h, w = lut_u.shape
+    var_max = max_std_px * max_std_px
+    for c in range(ph * pw):
+        j = c // pw
+        i = c - j * pw
+        m = cnt[c]
+        if m == 0:
+            table[j, i, 0] = nan
+            table[j, i, 1] = nan
+            continue
+        mu = su[c] / m
+        mv = sv[c] / m
+        var = sq[c] / m - mu * mu - mv * mv
+        if var > var_max or mu < 0 or mv < 0 or mu > w - 1 or mv > h - 1:
+            table[j, i, 0] = nan
+            table[j, i, 1] = nan
+            continue
+        u0 = min(int(mu), w - 2)
+        v0 = min(int(mv), h - 2)
+        fu = mu - u0
+        fv = mv - v0
+        table[j, i, 0] = (lut_u[v0, u0] * (1 - fu) + lut_u[v0, u0 + 1] * fu) * (1 - fv) + (
+            lut_u[v0 + 1, u0] * (1 - fu) + lut_u[v0 + 1, u0 + 1] * fu) * fv
+        table[j, i, 1] = (lut_v[v0, u0] * (1 - fu) + lut_v[v0, u0 + 1] * fu) * (1 - fv) + (
+            lut_v[v0 + 1, u0] * (1 - fu) + lut_v[v0 + 1, u0 + 1] * fu) * fv
