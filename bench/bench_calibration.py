@@ -25,7 +25,9 @@ stripe), unless ``--sets DIR`` already holds it, runs every calibration step
   estimated-calibration fine path to the truth-calibration fine path (RMS, max)
   and both against the truth seam. The same simulated scanner renders both runs
   (the robot moves by the calibration it is given), so the difference includes
-  the fine stage's own frame-to-frame noise.
+  the fine stage's own frame-to-frame noise; a control run (true calibration,
+  rescan planned from the estimated run's coarse path) measures that noise, and
+  the estimated run against the control isolates the line-laser calibration.
 
 Each figure is printed next to the issue's target with PASS / FAIL; ``--json``
 writes them all. The set is written under ``--sets`` (default: a temporary
@@ -99,8 +101,14 @@ def fine_path_check(profile: str, calib_dir: Path, workpiece: str, seed: int) ->
     fine_t, _ = refine_path(coarse_t.path, scanner, cfg_section=cfg.refine)
     fine_e, _ = refine_path(coarse_e.path, scanner, cfg_section=cfg.refine,
                             sensor=read_laser_calibration(calib_dir / "laser_calibration.yaml"))
+    # control: true calibration, but the rescan planned from the estimated run's coarse path
+    fine_c, _ = refine_path(coarse_e.path, scanner, cfg_section=cfg.refine)
     dc = dist(coarse_e.path.points_base, coarse_t.path.points_base)
     df = dist(fine_e.points_base, fine_t.points_base)
+    dp = dist(fine_c.points_base, fine_t.points_base)
+    dl = dist(fine_e.points_base, fine_c.points_base)
+    arc = np.r_[0.0, np.cumsum(np.linalg.norm(np.diff(fine_e.points_base, axis=0), axis=1))]
+    inner = (arc >= 1.0) & (arc <= arc[-1] - 1.0)
     acc_t = path_accuracy(fine_t.points_base, cap.truth.seam_base)
     acc_e = path_accuracy(fine_e.points_base, cap.truth.seam_base)
     return {
@@ -108,6 +116,10 @@ def fine_path_check(profile: str, calib_dir: Path, workpiece: str, seed: int) ->
         "coarse path: estimated vs truth calibration, max mm": float(dc.max()),
         "fine path: estimated vs truth calibration, RMS mm": float(np.sqrt(np.mean(df**2))),
         "fine path: estimated vs truth calibration, max mm": float(df.max()),
+        "fine path: estimated vs truth calibration, max mm without the last 1 mm at each end": float(df[inner].max()),
+        "fine path control: truth calibration, other rescan plan, max mm": float(dp.max()),
+        "fine path: laser calibration alone (same coarse path), max mm": float(dl.max()),
+        "fine path: laser calibration alone (same coarse path), RMS mm": float(np.sqrt(np.mean(dl**2))),
         "fine path (truth calibration) vs truth seam, RMS 3D mm": acc_t["rmse_3d_mm"],
         "fine path (estimated calibration) vs truth seam, RMS 3D mm": acc_e["rmse_3d_mm"],
     }

@@ -1026,6 +1026,19 @@ def run_laser(
 RUNNERS = {"cameras": None, "projector": None, "hand-eye": None, "laser": None}
 
 
+def available_steps(cset: CalibrationSet) -> list[str]:
+    """The steps a set has data for: cameras always; projector with coded views and a projector size;
+    hand-eye with flange poses; laser with line-laser views."""
+    steps = ["cameras"]
+    if cset.coded_views and cset.projector_size is not None:
+        steps.append("projector")
+    if any(v.T_base_flange is not None for v in cset.views):
+        steps.append("hand-eye")
+    if cset.laser_views:
+        steps.append("laser")
+    return steps
+
+
 def default_out(folder: Path) -> Path:
     """Default output folder of ``globallocal calibrate``: ``<set>-calibration`` next to the set."""
     folder = Path(folder)
@@ -1075,7 +1088,7 @@ def summarize(step: str, res: object) -> StepSummary:
 
 
 __all__ = [
-    "CalibrateOptions", "CamerasResult", "Detections", "HandEyeSetResult", "ProjectorResult", "STEPS",
+    "CalibrateOptions", "CamerasResult", "Detections", "available_steps", "HandEyeSetResult", "ProjectorResult", "STEPS",
     "calibrate_cameras", "calibrate_hand_eye_set", "calibrate_projector_set", "default_out", "detect_views",
     "open_set", "read_calibration_fields", "run_cameras", "run_hand_eye", "run_projector",
     "simulate_calibration_set", "summarize", "write_calibration_yaml",

@@ -584,7 +584,11 @@ def _calibrate(step: str, capture_dir: Path, out: Path | None, distortion: str =
                                     refine_stereo=refine_stereo)
         cset = cal.open_set(capture_dir)
         dest = out if out is not None else cal.default_out(capture_dir)
-        steps = [s for s in cal.STEPS if s != "laser" or cset.laser_views] if step == "all" else [step]
+        steps = cal.available_steps(cset) if step == "all" else [step]
+        if step == "all":
+            skipped = [s for s in cal.STEPS if s not in steps]
+            if skipped:
+                console.print(f"skipping {', '.join(skipped)}: the set has no data for it", highlight=False)
         totals = {"cameras": 2 * len(cset.views), "projector": len(cset.coded_views), "hand-eye": None,
                   "laser": len(cset.laser_views)}
         for s in steps:

@@ -139,7 +139,8 @@ def test_light_plane_and_laser_sensor_match_truth(calibrated):
 
 
 def test_calibration_yaml_is_the_pipeline_format(calibrated):
-    _, res_dir, res = calibrated
+    cset, res_dir, res = calibrated
+    assert cal.available_steps(cset) == list(cal.STEPS)
     rig = read_calibration(res_dir / "calibration.yaml")  # the pipeline's reader
     assert (rig.cam0.width, rig.cam0.height) == (TRUE.cam0.width, TRUE.cam0.height)
     np.testing.assert_allclose(rig.cam0.K, res["cameras"].intrinsics("cam0")[0])
