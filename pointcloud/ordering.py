@@ -65,6 +65,20 @@ class CurveOrder:
     def length_mm(self) -> float:
         return float(self.s[-1]) if len(self.s) else 0.0
 
+    def frame(self, t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """``(tangent, lateral)``: (M, 3) unit vectors of the skeleton at parameters ``t``.
+
+        ``lateral = normal x tangent`` (the direction of positive ``lateral``
+        offsets; zero vectors without a normal).
+        """
+        tan = _tangents(self.nodes)
+        tt = np.stack([np.interp(t, self.s, tan[:, k]) for k in range(3)], axis=1)
+        tt /= np.maximum(np.linalg.norm(tt, axis=1, keepdims=True), 1e-12)
+        if self.normal is None:
+            return tt, np.zeros_like(tt)
+        lat = np.cross(self.normal, tt)
+        return tt, lat / np.maximum(np.linalg.norm(lat, axis=1, keepdims=True), 1e-12)
+
     def project(self, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """``(t, lateral)`` of further points on this skeleton, mm."""
         return _project(np.asarray(points, np.float64), self.nodes, self.s, self.normal)

@@ -20,9 +20,10 @@ to it (``corner_exclude_mm`` to ``corner_fit_mm`` away), the points within
 ``corner_exclude_mm`` are dropped, and the pieces between corners are fitted
 separately with the corner as a heavily weighted end point, so they meet there.
 
-**Robustness.** After a first fit of each piece, seam points whose residual
-exceeds ``outlier_sigma`` robust sigmas (and ``outlier_min_mm``) are dropped and
-the piece is fitted again.
+**Robustness.** Seam points farther than ``outlier_sigma`` robust sigmas (and
+``outlier_min_mm``) from a stiff smoothing spline of each piece (``lam = 50``:
+a bandwidth of a few millimetres, so a short run of bad sections cannot drag
+it along) are dropped before the piece is fitted.
 
 **Resampling.** Every piece is resampled at ``step_mm`` of arc length; the
 corners and the end point are kept exactly (so the last step of a piece may be
@@ -257,7 +258,7 @@ def fit_path(
     """
     t_start = time.perf_counter()
     defaults = dict(step_mm=1.0, smoothing=None, corner_angle_deg=20.0, corner_scale_mm=5.0, corner_fit_mm=10.0,
-                    corner_exclude_mm=1.5, min_length_mm=20.0, direction=None, outlier_sigma=3.5, outlier_min_mm=0.15,
+                    corner_exclude_mm=1.5, min_length_mm=20.0, direction=None, outlier_sigma=3.5, outlier_min_mm=0.15, outlier_lam=50.0,
                     end_mm=1.0, end_weight=0.05)
     kw = dict(defaults)
     if config is not None:
@@ -318,8 +319,10 @@ def fit_path(
             continue
         spline = _fit_piece(tp, pp, wp, lam)
         if kw["outlier_sigma"] and len(tp) >= 10:
-            # one robust refit: drop sections far from the first fit (anchors always stay)
-            r = np.linalg.norm(spline(tp) - pp, axis=1)
+            # one robust refit: drop sections far from a stiff fit (a few millimetres of
+            # bandwidth, so that a run of bad sections cannot pull it along; anchors stay)
+            stiff = _fit_piece(tp, pp, wp, max(lam, kw["outlier_lam"]))
+            r = np.linalg.norm(stiff(tp) - pp, axis=1)
             free = (wp < w_anchor) & (wp >= 1.0)
             sig = 1.4826 * float(np.median(r[free])) if free.any() else 0.0
             bad = free & (r > max(kw["outlier_sigma"] * sig, kw["outlier_min_mm"]))

@@ -21,7 +21,9 @@ Butt joints (V-groove):
    are dropped, and so are the partial sections at the two ends that hold less
    than half the median count): the *balanced* centroid of the seam points
    (mean of the centroids of the two groove walls, split at the section's
-   centre, so that a wall seen by more pixels does not pull it sideways), moved
+   centre, so that a wall seen by more pixels does not pull it sideways; a
+   section that sees one wall only is placed half the typical wall separation
+   across from that wall), moved
    down along the plate normal to the root. The seam points of a V wall are
    spread evenly in depth between the threshold ``a = ratio * h_max`` and the
    root depth ``D``, so their mean depth is ``(a + D) / 2`` - also with
@@ -298,14 +300,34 @@ def _butt_seam(P: np.ndarray, labels: np.ndarray, normals: np.ndarray | None, pl
         uc = np.where((cl > 0) & (cr > 0), 0.5 * (ml + mr), uc)
     r = right_weight(uc)
     cen = np.zeros((n_bins, 3))
+    mall3 = np.zeros((n_bins, 3))
     cl = np.bincount(bb, wb * (1.0 - r), minlength=n_bins)
     cr = np.bincount(bb, wb * r, minlength=n_bins)
     call = np.bincount(bb, wb, minlength=n_bins)
     for k in range(3):
         ml = np.bincount(bb, Gb[:, k] * wb * (1.0 - r), minlength=n_bins) / np.maximum(cl, 1e-12)
         mr = np.bincount(bb, Gb[:, k] * wb * r, minlength=n_bins) / np.maximum(cr, 1e-12)
-        mall = np.bincount(bb, Gb[:, k] * wb, minlength=n_bins) / np.maximum(call, 1e-12)
-        cen[:, k] = np.where((cl > 1e-6) & (cr > 1e-6), 0.5 * (ml + mr), mall)
+        mall3[:, k] = np.bincount(bb, Gb[:, k] * wb, minlength=n_bins) / np.maximum(call, 1e-12)
+        cen[:, k] = np.where((cl > 1e-6) & (cr > 1e-6), 0.5 * (ml + mr), mall3[:, k])
+    # a section that sees one wall only (dropout, shadow) has no balance: its centre is
+    # half the typical wall separation across from that wall's mean
+    ml_u, _ = wmean(lb, wb * (1.0 - r))
+    mr_u, _ = wmean(lb, wb * r)
+    both = (cl > 1e-6) & (cr > 1e-6)
+    sep = np.where(both, mr_u - ml_u, np.nan)
+    typ = float(np.nanmedian(sep[cnt >= kw["min_section_points"]])) if np.isfinite(sep).any() else 0.0
+    two = both & (sep >= 0.5 * typ)
+    one = (call > 0) & ~two
+    if typ > 0 and one.any() and two.sum() >= 3:
+        uc_ref = _fill_nan(rolling_median(np.where(two, uc, np.nan), win))
+        m_u, _ = wmean(lb, wb)
+        side = np.sign(m_u - uc_ref)  # +1: the points are on the positive-lateral wall
+        t_c = t_lo + (np.arange(n_bins) + 0.5) * kw["bin_mm"]
+        _, lat_dir = order.frame(t_c)
+        fix = mall3 - (side * 0.5 * typ)[:, None] * lat_dir
+        cen[one] = fix[one]
+        cl = np.where(one & (side < 0), call, np.where(one, 0.0, cl))
+        cr = np.where(one & (side > 0), call, np.where(one, 0.0, cr))
     d_c = -(cen @ n + plane[3])
     keep = cnt >= kw["min_section_points"]
     if kw["root_correction"]:
