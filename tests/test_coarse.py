@@ -234,14 +234,18 @@ def test_seam_shorter_than_the_minimum():
         fit_path(pts, min_length_mm=20.0)
 
 
-def test_missing_decoder_is_a_clear_error(monkeypatch, clean_zigzag):
+def test_missing_decoder_is_a_clear_error(monkeypatch):
     import importlib.util
+
+    from structured_light.capture import CaptureSet
 
     real = importlib.util.find_spec
     monkeypatch.setattr(importlib.util, "find_spec",
                         lambda name, *a: None if name == "structured_light.decode" else real(name, *a))
+    blank = np.zeros((1, 4, 4), np.uint8)
+    cap = CaptureSet(images=(blank, blank), patterns=(), calibration=get_profile("test").calibration())
     with pytest.raises(PipelineError, match="decoder"):
-        run_capture(clean_zigzag[0], PipelineConfig())
+        run_capture(cap, PipelineConfig())
 
 
 # ------------------------------------------------------------ determinism
@@ -363,7 +367,7 @@ def test_results_folder(truths, tmp_path):
     assert np.allclose(truth_csv[:, :3], wp.seam_base, atol=1e-6)
 
 
-def test_cli_run_batch_and_errors(tmp_path, monkeypatch):
+def test_cli_run_batch_and_errors(truths, tmp_path, monkeypatch):
     """`globallocal run A B --out R`: one folder per set, a failing set does not stop the other, exit != 0."""
     from typer.testing import CliRunner
 
@@ -373,11 +377,12 @@ def test_cli_run_batch_and_errors(tmp_path, monkeypatch):
     from globallocal.config import SimulateConfig
     from globallocal.simulate import simulate_capture
 
-    capture, wp = simulate_capture(SimulateConfig(workpiece="curved", profile="test", noise="clean", seed=3))
+    wp, tr = truths["curved"]
+    capture, wp2 = simulate_capture(SimulateConfig(workpiece="curved", profile="test", noise="clean", seed=wp.seed))
+    assert np.allclose(wp2.seam_base, wp.seam_base)  # the same placed workpiece as the cached truth
     good = write_capture_set(capture, tmp_path / "curved_set")
     empty = tmp_path / "not_a_set"
     empty.mkdir()
-    tr = pixel_truths(wp, "test")
     # decoding is the decoder's business (tested in test_decode.py); here the cloud comes from the truth
     monkeypatch.setattr(pipeline, "decode_cloud",
                         lambda cap, cfg: synthetic_cloud(wp, np.random.default_rng(0), truths=tr).cloud)
