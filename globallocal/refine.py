@@ -82,13 +82,25 @@ def refine_path(
         progress: Called with 1 after each frame.
 
     Returns:
-        ``(fine, stats)``. ``stats``: ``frames_planned``, ``frames_scanned``,
-        ``frames_with_point``, ``frames_used``, ``frames_rejected_low_confidence``,
-        ``frames_rejected_outlier``, ``rejected_frames`` (list of ``{index,
-        reason, confidence, flags}``), ``stripe_ms`` (per frame), ``stripe_ms_median``,
-        ``stripe_ms_max``, ``joint``, ``timings_s`` (``plan``, ``scan``, ``stripe``,
-        ``fusion``, ``rescan`` = total), ``per_frame`` (index, station_mm, ok,
-        confidence, flags, root_base).
+        ``(fine, stats)``: the fine :class:`SeamPath` (``source='fine'``, groove
+        geometry per point, ``info['joint']``) and a dict:
+
+        * ``frames_planned``, ``frames_scanned`` (incl. the adaptive seam-end
+          frames), ``frames_with_point``, ``frames_used``;
+        * ``frames_rejected_low_confidence`` (no point, stripe confidence below
+          ``min_confidence``, groove inconsistent with the neighbours, sheet
+          partly off the part), ``frames_rejected_inconsistent``,
+          ``frames_rejected_outlier`` (fusion residual);
+        * ``rejected_frames``: ``{index, reason, confidence, flags}`` with reason
+          ``no_point | low_confidence | inconsistent | end_transition | outlier``;
+        * ``stripe_ms`` (per frame, wall clock), ``stripe_ms_median``, ``stripe_ms_max``;
+        * ``joint``, ``corners``, ``ends`` (per side: ``s_edge`` arc length along
+          the coarse path, the bracketing stations, whether transition frames
+          were used);
+        * ``timings_s``: ``plan``, ``scan`` (rendering or reading), ``stripe``
+          (processing + triangulation), ``fusion``, ``rescan`` (total);
+        * ``per_frame``: ``{index, station_mm, ok, confidence, flags, root_base,
+          accepted, kind}``.
 
     Raises:
         ValueError: a coarse path too short to plan, a scanner that yields no
@@ -113,7 +125,6 @@ def refine_path(
 
     def run(p: RescanPlan, first: int) -> None:
         it = scanner.scan(p, first_index=first)
-        j = 0
         while True:
             ts = time.perf_counter()
             try:
@@ -128,8 +139,7 @@ def refine_path(
             stripe_ms.append(res.timing_ms)
             meas.append(m)
             masses.append(float(res.info.get("root_mass", 0.0)) if res.ok else 0.0)
-            kinds.append(int(p.kind[j]) if len(p.kind) > j else 0)
-            j += 1
+            kinds.append(_station_kind(frame.station_mm, coarse, cfg))
             if progress is not None:
                 progress(1)
 
@@ -186,6 +196,17 @@ def refine_path(
     conf = np.where(inconsistent, 0.0, conf)
     s_range = (None if ends["start"] is None else ends["start"]["s_edge"],
                None if ends["end"] is None else ends["end"]["s_edge"])
+    # end-search frames feed the path only where the whole sheet is on the part
+    st_mm = np.array([m.station_mm for m in meas])
+    kd = np.array(kinds)
+    margin = 3.0 * sensor.sheet_sigma_mm
+    partial = np.zeros(len(meas), bool)
+    if s_range[0] is not None:
+        partial |= (kd == 1) & ~(st_mm >= s_range[0] + margin)
+    if s_range[1] is not None:
+        partial |= (kd == 2) & ~(st_mm <= s_range[1] - margin)
+    partial |= (kd != 0) & ~np.isfinite(st_mm)
+    conf = np.where(partial, 0.0, conf)
     fine, finfo = fuse_seam_points(coarse, roots, conf, normals_base=normals, grooves=grooves, cfg=fcfg,
                                    s_range=s_range)
     t_fuse = time.perf_counter() - ts
@@ -194,7 +215,8 @@ def refine_path(
     outl = set(finfo["rejected_outlier"])
     for i, m in enumerate(meas):
         if i in low:
-            reason = "no_point" if not m.ok else ("inconsistent" if inconsistent[i] else "low_confidence")
+            reason = "no_point" if not m.ok else ("inconsistent" if inconsistent[i] else
+                                                  "end_transition" if partial[i] else "low_confidence")
         elif i in outl:
             reason = "outlier"
         else:
@@ -236,6 +258,18 @@ def refine_path(
     log.info("fine path: %d/%d frames used, stripe %.2f ms median, %.2f s total", stats["frames_used"],
              len(meas), stats["stripe_ms_median"], stats["timings_s"]["rescan"])
     return fine, stats
+
+
+def _station_kind(station_mm: float, coarse: SeamPath, cfg: RefineConfig) -> int:
+    """0 regular, 1 start search, 2 end search: where the station lies along the coarse path."""
+    if not math.isfinite(station_mm):
+        return 0
+    arc = np.asarray(coarse.arc_length_mm, dtype=np.float64)
+    if station_mm < arc[0] + cfg.end_margin_mm - 1e-6:
+        return 1
+    if station_mm > arc[-1] - cfg.end_margin_mm + 1e-6:
+        return 2
+    return 0
 
 
 #: Largest jump of a frame's groove geometry against the median of its neighbours.
@@ -304,14 +338,12 @@ def _end_estimate(meas: list[FrameMeasurement], masses: list[float], kinds: list
     if side == "start":
         order = order[::-1]
     seq_s, seq_f = s[order], f[order]
-    # outermost frame still on the part, then the next one outward
+    # the outermost frame still on the part (frames lost inside to spatter or a
+    # failed stripe do not end the seam), then the next one outward
     inner = np.flatnonzero(seq_f >= 0.5)
     if len(inner) == 0:
         return None
-    # the on-part run starting from the innermost frames
-    k = 0
-    while k + 1 < len(seq_f) and seq_f[k + 1] >= 0.5:
-        k += 1
+    k = int(inner[-1])
     if k + 1 >= len(seq_f):
         return None
     s_in, s_out = float(seq_s[k]), float(seq_s[k + 1])

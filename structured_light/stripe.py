@@ -473,12 +473,13 @@ def _perp(u: np.ndarray, v: np.ndarray, k: float, b: float) -> np.ndarray:
     return (v - (k * u + b)) / math.sqrt(1.0 + k * k)
 
 
-def _runs(u: np.ndarray, max_gap: float) -> list[np.ndarray]:
-    """Split sorted indices into runs where consecutive columns are <= max_gap apart."""
+def _runs(u: np.ndarray, max_gap: float) -> list[slice]:
+    """Runs of sorted columns whose neighbours are <= max_gap apart, as slices."""
     if len(u) == 0:
         return []
-    br = np.flatnonzero(np.diff(u) > max_gap) + 1
-    return np.split(np.arange(len(u)), br)
+    br = (np.flatnonzero(np.diff(u) > max_gap) + 1).tolist()
+    edges = [0, *br, len(u)]
+    return [slice(a, b) for a, b in zip(edges[:-1], edges[1:], strict=True)]
 
 
 def _extract_segments(u: np.ndarray, v: np.ndarray, cfg: StripeConfig) -> list[StripeSegment]:
@@ -712,13 +713,14 @@ def _profile_frame(top: StripeSegment | None, tri: PlaneTriangulator | None, pts
             ex = e[1] - e[0]
         else:
             ex = P[-1] - P[0]
-        ex = ex / max(np.linalg.norm(ex), 1e-12)
+        ex = ex / max(math.sqrt(float(ex @ ex)), 1e-12)
         d = P[1] - P[0]
-        nrm = np.cross(ex, d)
-        if np.linalg.norm(nrm) < 1e-12:
+        # height axis: the part of d perpendicular to ex (in the laser plane)
+        ey = d - ex * float(d @ ex)
+        nn = math.sqrt(float(ey @ ey))
+        if nn < 1e-12:
             return np.stack([P @ ex, np.zeros(len(P))], axis=1)
-        nrm /= np.linalg.norm(nrm)
-        ey = np.cross(nrm, ex)
+        ey /= nn
         if ey @ (-P.mean(axis=0)) < 0:  # toward the camera centre
             ey = -ey
         return np.stack([P @ ex, P @ ey], axis=1)

@@ -323,3 +323,21 @@ def test_simulated_scanner_for_a_capture_set(clean_zigzag):
     assert scanner.can_replan
     with pytest.raises(ValueError, match="no ground-truth mesh"):
         simulated_scanner_for(replace(capture, truth=None))
+
+
+def test_refine_from_a_recorded_scan(sensor, tmp_path):
+    """A rescan written to disk and read back refines like the live one (no adaptive end frames)."""
+    wp = make_workpiece("curved", seed=1)
+    coarse = coarse_from_truth(wp.seam_base, wp.joint_normal_base, sigma_mm=0.3, seed=2)
+    cfg = RefineConfig(step_mm=3.0)
+    plan = plan_rescan(coarse, sensor=sensor, step_mm=cfg.step_mm, end_search_mm=cfg.end_search_mm,
+                       end_search_step_mm=cfg.end_search_step_mm)
+    sim = SimulatedLaserScanner(sensor, wp.part_mesh.vertices, wp.part_mesh.faces, table_top_z_mm=0.0, seed=4)
+    folder = write_laser_scan(tmp_path / "rec", sensor, list(sim.scan(plan)), joint="butt")
+    rec = RecordedLaserScanner(folder)
+    fine, stats = refine_path(coarse, rec, cfg_section=cfg, joint=rec.joint)
+    assert stats["frames_scanned"] == len(plan)  # recorded frames only, nothing re-planned
+    rf, mf = _rmse(fine.points_base, wp.seam_base)
+    assert np.all(rf <= 0.06) and np.all(mf <= 0.15), (rf, mf)
+    over, _ = _end_overshoot(fine.points_base, wp.seam_base)
+    assert np.all(over < 0.3), over
