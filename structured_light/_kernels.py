@@ -22,7 +22,7 @@ import math
 import numba as nb
 import numpy as np
 
-_JIT = dict(nogil=True, cache=True)
+_JIT = dict(nogil=True, cache=True, error_model="numpy")
 
 R_SHADOW = 1
 R_LOW = 2
@@ -424,7 +424,7 @@ def _stereo_ray(dx, dy, xb, yb, S):
 
 @nb.njit(**_JIT)
 def triangulate(
-    method, px, py, reasons, lut,
+    method, W, px, py, reasons, lut,
     R, t, pk, p_und, p_has_dist, ray_mode,
     table, Rab, oab, alpha, max_gap,
     Rb, tb, white, contrast, refined, inv_full, q_contrast,
@@ -438,14 +438,27 @@ def triangulate(
     With ``write`` the points are written from index ``out0`` on: base-frame
     points (``Rb``, ``tb``), pixel index, grey colour, quality, camera id.
 
+    Row by row: the geometry of every pixel of the row in branch-free loops
+    over row buffers (NaN where a pixel has no code, vectorised by the
+    compiler), then one pass that decides, counts and writes.
+
     Returns (points, rejected by the ray gap / disagreement, stereo matches).
     """
     G = _rt(R, t)
     S = _rt(Rab, oab)
+    r00, r01, r02, r10, r11, r12, r20, r21, r22, t0, t1, t2 = G
+    a00, a01, a02, a10, a11, a12, a20, a21, a22, o0, o1, o2 = S
     b00, b01, b02, b10, b11, b12, b20, b21, b22, tb0, tb1, tb2 = _rt(Rb, tb)
     PK = (pk[0], pk[1], pk[2], pk[3], pk[4])
+    ifx = 1.0 / pk[0]
+    ify = 1.0 / pk[1]
+    cxp = pk[2]
+    cyp = pk[3]
+    skp = pk[4]
     th, tw = table.shape[0], table.shape[1]
+    tab = table.reshape(-1)
     n = px.size
+    H = n // W
     k = out0
     n_out = pts.shape[0]
     n_rej = 0
@@ -454,68 +467,162 @@ def triangulate(
     use_s = method != 0
     f0 = np.float32(0.0)
     f1 = np.float32(1.0)
-    for i in range(n):
-        if reasons[i] != 0:
-            continue
-        x = np.float64(px[i])
-        y = np.float64(py[i])
-        dx = np.float64(lut[2 * i])
-        dy = np.float64(lut[2 * i + 1])
-        gap = 0.0
-        s = np.nan
-        gs = np.nan
-        X = Y = Z = mx = my = mz = np.nan
-        if use_s and not math.isnan(y) and 0 <= x <= tw - 1 and 0 <= y <= th - 1:
-            x0, y0, fx, fy = _cell(x, y, table.shape[1], table.shape[0])
-            xb = _lerp4(table[y0, x0, 0], table[y0, x0 + 1, 0], table[y0 + 1, x0, 0], table[y0 + 1, x0 + 1, 0], fx, fy)
-            yb = _lerp4(table[y0, x0, 1], table[y0, x0 + 1, 1], table[y0 + 1, x0, 1], table[y0 + 1, x0 + 1, 1], fx, fy)
-            if not (math.isnan(xb) or math.isnan(yb)):
-                s, gs, mx, my, mz = _stereo_ray(dx, dy, xb, yb, S)
-        if use_p:
-            if p_has_dist and not math.isnan(y):
-                x0, y0, fx, fy = _cell(x, y, p_und.shape[1], p_und.shape[0])
-                xp = _lerp4(p_und[y0, x0, 0], p_und[y0, x0 + 1, 0], p_und[y0 + 1, x0, 0], p_und[y0 + 1, x0 + 1, 0], fx, fy)
-                yp = _lerp4(p_und[y0, x0, 1], p_und[y0, x0 + 1, 1], p_und[y0 + 1, x0, 1], p_und[y0 + 1, x0 + 1, 1], fx, fy)
-            else:
-                xp, yp = _projector_linear(x, y, PK)
-            if ray_mode:
-                X, Y, Z, gap = _ray_point(dx, dy, xp, yp, G)
-            else:
-                X, Y, Z, gap, _ = _plane_point(dx, dy, xp, yp, G)
-        if method == 1:
-            if math.isnan(gs):
+    nan = np.nan
+    zp = np.full(W, nan)
+    gp = np.zeros(W)
+    xr = np.full(W, nan)
+    yr = np.full(W, nan)
+    zs = np.full(W, nan)
+    gst = np.full(W, nan)
+    xbs = np.full(W, nan)
+    ybs = np.full(W, nan)
+    mxs = np.full(W, nan)
+    mys = np.full(W, nan)
+    mzs = np.full(W, nan)
+    for v in range(H):
+        base = v * W
+        # --- camera-projector geometry of the row
+        if use_p and not ray_mode and not p_has_dist:
+            for u in range(W):
+                i = base + u
+                x = np.float64(px[i])
+                y = np.float64(py[i])
+                dx = np.float64(lut[2 * i])
+                dy = np.float64(lut[2 * i + 1])
+                yn = (y - cyp) * ify
+                no_row = math.isnan(yn)
+                yn0 = 0.0 if no_row else yn
+                xp = (x - cxp - skp * yn0) * ifx
+                A = r00 * dx + r01 * dy + r02
+                B1 = r10 * dx + r11 * dy + r12
+                B = r20 * dx + r21 * dy + r22
+                den = A - xp * B
+                z = (xp * t2 - t0) / den
+                z = nan if abs(den) < 1e-15 else z
+                ppy = z * B1 + t1
+                ppz = z * B + t2
+                q = 1.0 + xp * xp
+                g = abs(ppy - yn0 * ppz) * math.sqrt(q / (q + yn0 * yn0))
+                zp[u] = z
+                gp[u] = 0.0 if no_row else g
+        elif use_p:
+            for u in range(W):
+                i = base + u
+                if reasons[i] != 0:
+                    continue
+                x = np.float64(px[i])
+                y = np.float64(py[i])
+                dx = np.float64(lut[2 * i])
+                dy = np.float64(lut[2 * i + 1])
+                if p_has_dist and not math.isnan(y):
+                    x0, y0, fx, fy = _cell(x, y, p_und.shape[1], p_und.shape[0])
+                    xp = _lerp4(p_und[y0, x0, 0], p_und[y0, x0 + 1, 0], p_und[y0 + 1, x0, 0],
+                                p_und[y0 + 1, x0 + 1, 0], fx, fy)
+                    yp = _lerp4(p_und[y0, x0, 1], p_und[y0, x0 + 1, 1], p_und[y0 + 1, x0, 1],
+                                p_und[y0 + 1, x0 + 1, 1], fx, fy)
+                else:
+                    xp, yp = _projector_linear(x, y, PK)
+                if ray_mode:
+                    xr[u], yr[u], zp[u], gp[u] = _ray_point(dx, dy, xp, yp, G)
+                else:
+                    X, Y, zp[u], gp[u], _ = _plane_point(dx, dy, xp, yp, G)
+        # --- camera-camera geometry of the row (other camera's table, bilinear)
+        if use_s:
+            for u in range(W):  # table reads (gathers)
+                i = base + u
+                x = np.float64(px[i])
+                y = np.float64(py[i])
+                if not (x >= 0 and y >= 0 and x <= tw - 1 and y <= th - 1):
+                    xbs[u] = nan
+                    continue
+                x0 = min(int(x), tw - 2)
+                y0 = min(int(y), th - 2)
+                fx = x - x0
+                fy = y - y0
+                j = 2 * (y0 * tw + x0)
+                j2 = j + 2 * tw
+                xbs[u] = (tab[j] * (1 - fx) + tab[j + 2] * fx) * (1 - fy) + (
+                    tab[j2] * (1 - fx) + tab[j2 + 2] * fx) * fy
+                ybs[u] = (tab[j + 1] * (1 - fx) + tab[j + 3] * fx) * (1 - fy) + (
+                    tab[j2 + 1] * (1 - fx) + tab[j2 + 3] * fx) * fy
+            for u in range(W):  # closest approach of (0, (dx, dy, 1)) and (o, d2), branch-free
+                i = base + u
+                dx = np.float64(lut[2 * i])
+                dy = np.float64(lut[2 * i + 1])
+                xb = xbs[u]
+                yb = ybs[u]
+                d2x = a00 * xb + a01 * yb + a02
+                d2y = a10 * xb + a11 * yb + a12
+                d2z = a20 * xb + a21 * yb + a22
+                aa = dx * dx + dy * dy + 1.0
+                bb = dx * d2x + dy * d2y + d2z
+                cc = d2x * d2x + d2y * d2y + d2z * d2z
+                dd = -(dx * o0 + dy * o1 + o2)
+                ee = -(d2x * o0 + d2y * o1 + d2z * o2)
+                den = aa * cc - bb * bb
+                inv = 1.0 / den
+                sv = (bb * ee - cc * dd) * inv
+                tv = (aa * ee - bb * dd) * inv
+                p2x = o0 + tv * d2x
+                p2y = o1 + tv * d2y
+                p2z = o2 + tv * d2z
+                gx = sv * dx - p2x
+                gy = sv * dy - p2y
+                gz = sv - p2z
+                ok = den > 1e-15 * aa * cc  # False for NaN
+                zs[u] = sv if ok else nan
+                gst[u] = math.sqrt(gx * gx + gy * gy + gz * gz) if ok else nan
+                mxs[u] = 0.5 * (sv * dx + p2x)
+                mys[u] = 0.5 * (sv * dy + p2y)
+                mzs[u] = 0.5 * (sv + p2z)
+        # --- decide, count, write
+        for u in range(W):
+            i = base + u
+            if reasons[i] != 0:
                 continue
-            n_st += 1
-            if not (s > 0 and gs <= max_gap):
-                n_rej += 1
-                continue
-            X, Y, Z, gap = mx, my, mz, gs
-        else:
-            if method == 2 and not math.isnan(gs) and s > 0:
+            dx = np.float64(lut[2 * i])
+            dy = np.float64(lut[2 * i + 1])
+            gs = gst[u]
+            sv = zs[u]
+            if method == 1:
+                if math.isnan(gs):
+                    continue
                 n_st += 1
-                z = np.nan if abs(s - Z) > max_gap else alpha * Z + (1.0 - alpha) * s
-                gap = max(gap, gs)
-                X, Y, Z = dx * z, dy * z, z
-            elif method == 2:
-                X, Y = dx * Z, dy * Z
-            if not (Z > 0 and gap <= max_gap):
-                n_rej += 1
-                continue
-        if write and k < n_out:
-            pts[k, 0] = b00 * X + b01 * Y + b02 * Z + tb0
-            pts[k, 1] = b10 * X + b11 * Y + b12 * Z + tb1
-            pts[k, 2] = b20 * X + b21 * Y + b22 * Z + tb2
-            pix[k] = i
-            g = min(max(np.float32(white[i] * inv_full), f0), f1)
-            col[k, 0] = g
-            col[k, 1] = g
-            col[k, 2] = g
-            qc = min(max(contrast[i] * inv_full / q_contrast, 0.0), 1.0)
-            qg = min(max(1.0 - gap / max_gap, 0.0), 1.0)
-            qs = 1.0 if refined[i] & 1 else 0.5
-            qual[k] = np.float32(qc * qg * qs)
-            cam[k] = cam_id
-        k += 1
+                if not (sv > 0 and gs <= max_gap):
+                    n_rej += 1
+                    continue
+                X, Y, Z, gap = mxs[u], mys[u], mzs[u], gs
+            else:
+                Z = zp[u]
+                gap = gp[u]
+                if ray_mode:
+                    X, Y = xr[u], yr[u]
+                else:
+                    X, Y = dx * Z, dy * Z
+                if method == 2:
+                    if not math.isnan(gs) and sv > 0:
+                        n_st += 1
+                        Z = nan if abs(sv - Z) > max_gap else alpha * Z + (1.0 - alpha) * sv
+                        gap = max(gap, gs)
+                    X, Y = dx * Z, dy * Z
+                if not (Z > 0 and gap <= max_gap):
+                    n_rej += 1
+                    continue
+            if write and k < n_out:
+                pts[k, 0] = b00 * X + b01 * Y + b02 * Z + tb0
+                pts[k, 1] = b10 * X + b11 * Y + b12 * Z + tb1
+                pts[k, 2] = b20 * X + b21 * Y + b22 * Z + tb2
+                pix[k] = i
+                g = min(max(np.float32(white[i] * inv_full), f0), f1)
+                col[k, 0] = g
+                col[k, 1] = g
+                col[k, 2] = g
+                qc = min(max(contrast[i] * inv_full / q_contrast, 0.0), 1.0)
+                qg = min(max(1.0 - gap / max_gap, 0.0), 1.0)
+                qs = 1.0 if refined[i] & 1 else 0.5
+                qual[k] = np.float32(qc * qg * qs)
+                cam[k] = cam_id
+            k += 1
     return k - out0, n_rej, n_st
 
 
@@ -578,95 +685,86 @@ def stereo_table(px, py, reasons, W, lut_u, lut_v, pw, ph, max_std_px, table):  
     code, with its own position moved by the local inverse Jacobian of the
     code maps (central differences, one-sided at the border of the valid
     region) onto that projector pixel; the votes are averaged. Cells whose votes
-    spread more than ``max_std_px`` (camera px) are dropped. The table gets the
-    undistorted normalised camera coordinates of the mean position (bilinear in
-    the camera's ray table ``lut_u``/``lut_v``), NaN where no vote.
+    spread more than ``max_std_px`` (camera px, RMS) are dropped. The table gets
+    the undistorted normalised camera coordinates of the mean position
+    (bilinear in the camera's ray table ``lut_u``/``lut_v``), NaN where no vote.
     """
     n = px.size
     H = n // W
-    su = np.zeros(ph * pw, np.float64)
-    sv = np.zeros(ph * pw, np.float64)
-    sq = np.zeros(ph * pw, np.float64)
-    cnt = np.zeros(ph * pw, np.int32)
+    acc = np.zeros((ph * pw, 4), np.float64)  # sum u, sum v, sum u^2 + v^2, count
+    cell = np.empty(W, np.int64)
+    uu = np.empty(W, np.float64)
+    vv = np.empty(W, np.float64)
     for v in range(H):
-        for u in range(W):
-            i = v * W + u
-            if reasons[i] != 0:
-                continue
+        base = v * W
+        has_up = v > 0
+        has_dn = v < H - 1
+        for u in range(W):  # branch-free: Jacobian, correction onto the nearest projector pixel
+            i = base + u
             X = np.float64(px[i])
             Y = np.float64(py[i])
-            if math.isnan(Y):
-                continue
-            # horizontal derivatives
-            okl = u > 0 and reasons[i - 1] == 0
-            okr = u < W - 1 and reasons[i + 1] == 0
-            if okl and okr:
-                Xu = 0.5 * (px[i + 1] - px[i - 1])
-                Yu = 0.5 * (py[i + 1] - py[i - 1])
-            elif okr:
-                Xu = px[i + 1] - X
-                Yu = py[i + 1] - Y
-            elif okl:
-                Xu = X - px[i - 1]
-                Yu = Y - py[i - 1]
-            else:
-                continue
-            oku = v > 0 and reasons[i - W] == 0
-            okd = v < H - 1 and reasons[i + W] == 0
-            if oku and okd:
-                Xv = 0.5 * (px[i + W] - px[i - W])
-                Yv = 0.5 * (py[i + W] - py[i - W])
-            elif okd:
-                Xv = px[i + W] - X
-                Yv = py[i + W] - Y
-            elif oku:
-                Xv = X - px[i - W]
-                Yv = Y - py[i - W]
-            else:
-                continue
+            il = i - 1 if u > 0 else i
+            ir = i + 1 if u < W - 1 else i
+            iu = i - W if has_up else i
+            idn = i + W if has_dn else i
+            okl = u > 0 and reasons[il] == 0
+            okr = u < W - 1 and reasons[ir] == 0
+            oku = has_up and reasons[iu] == 0
+            okd = has_dn and reasons[idn] == 0
+            hl = np.float64(px[il]) if okl else X
+            hr = np.float64(px[ir]) if okr else X
+            kl = np.float64(py[il]) if okl else Y
+            kr = np.float64(py[ir]) if okr else Y
+            hu = np.float64(px[iu]) if oku else X
+            hd = np.float64(px[idn]) if okd else X
+            ku = np.float64(py[iu]) if oku else Y
+            kd = np.float64(py[idn]) if okd else Y
+            wu = 0.5 if (okl and okr) else 1.0
+            wv = 0.5 if (oku and okd) else 1.0
+            Xu = (hr - hl) * wu
+            Yu = (kr - kl) * wu
+            Xv = (hd - hu) * wv
+            Yv = (kd - ku) * wv
             det = Xu * Yv - Xv * Yu
-            if not (abs(det) > 1e-6):
-                continue
             gx = math.floor(X + 0.5)
             gy = math.floor(Y + 0.5)
-            if gx < 0 or gy < 0 or gx > pw - 1 or gy > ph - 1:
-                continue
             rx = gx - X
             ry = gy - Y
             du = (Yv * rx - Xv * ry) / det
             dv = (-Yu * rx + Xu * ry) / det
-            if abs(du) > 3.0 or abs(dv) > 3.0:
+            good = (reasons[i] == 0 and (okl or okr) and (oku or okd) and abs(det) > 1e-6
+                    and gx >= 0 and gy >= 0 and gx <= pw - 1 and gy <= ph - 1
+                    and abs(du) <= 3.0 and abs(dv) <= 3.0)  # False for NaN
+            cell[u] = np.int64(gy) * pw + np.int64(gx) if good else -1
+            uu[u] = u + du
+            vv[u] = v + dv
+        for u in range(W):  # scatter the votes
+            c = cell[u]
+            if c < 0:
                 continue
-            c = int(gy) * pw + int(gx)
-            uu = u + du
-            vv = v + dv
-            su[c] += uu
-            sv[c] += vv
-            sq[c] += uu * uu + vv * vv
-            cnt[c] += 1
+            acc[c, 0] += uu[u]
+            acc[c, 1] += vv[u]
+            acc[c, 2] += uu[u] * uu[u] + vv[u] * vv[u]
+            acc[c, 3] += 1.0
     nan = np.nan
     h, w = lut_u.shape
     var_max = max_std_px * max_std_px
     for c in range(ph * pw):
         j = c // pw
         i = c - j * pw
-        m = cnt[c]
+        m = acc[c, 3]
+        table[j, i, 0] = nan
+        table[j, i, 1] = nan
         if m == 0:
-            table[j, i, 0] = nan
-            table[j, i, 1] = nan
             continue
-        mu = su[c] / m
-        mv = sv[c] / m
-        var = sq[c] / m - mu * mu - mv * mv
+        mu = acc[c, 0] / m
+        mv = acc[c, 1] / m
+        var = acc[c, 2] / m - mu * mu - mv * mv
         if var > var_max or mu < 0 or mv < 0 or mu > w - 1 or mv > h - 1:
-            table[j, i, 0] = nan
-            table[j, i, 1] = nan
             continue
         u0 = min(int(mu), w - 2)
         v0 = min(int(mv), h - 2)
         fu = mu - u0
         fv = mv - v0
-        table[j, i, 0] = (lut_u[v0, u0] * (1 - fu) + lut_u[v0, u0 + 1] * fu) * (1 - fv) + (
-            lut_u[v0 + 1, u0] * (1 - fu) + lut_u[v0 + 1, u0 + 1] * fu) * fv
-        table[j, i, 1] = (lut_v[v0, u0] * (1 - fu) + lut_v[v0, u0 + 1] * fu) * (1 - fv) + (
-            lut_v[v0 + 1, u0] * (1 - fu) + lut_v[v0 + 1, u0 + 1] * fu) * fv
+        table[j, i, 0] = _lerp4(lut_u[v0, u0], lut_u[v0, u0 + 1], lut_u[v0 + 1, u0], lut_u[v0 + 1, u0 + 1], fu, fv)
+        table[j, i, 1] = _lerp4(lut_v[v0, u0], lut_v[v0, u0 + 1], lut_v[v0 + 1, u0], lut_v[v0 + 1, u0 + 1], fu, fv)

@@ -750,8 +750,10 @@ def decode_capture(
                 partner=partners[ci], alpha=alphas[ci], out=out, offset=offset, cam_id=ci,
             )
 
+        t_tab = time.perf_counter() - t1
         counts = _both(_tri)
         n_pts = [c[0] for c in counts]
+        t_cnt = time.perf_counter() - t1 - t_tab
         buf = CloudBuffers.allocate(n_pts[0] + n_pts[1])
 
         def _write(ci: int) -> tuple[int, int, int]:
@@ -798,6 +800,7 @@ def decode_capture(
         points=int(len(buf.points)),
         time_decode_s=t_dec,
         time_triangulate_s=t_tri,
+        time_triangulate_parts_s={"stereo_tables": t_tab, "count": t_cnt, "write": t_tri - t_tab - t_cnt},
         time_s=time.perf_counter() - t0,
     )
     return DecodedCloud(

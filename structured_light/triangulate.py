@@ -419,7 +419,7 @@ def triangulate_camera(
         out = CloudBuffers.allocate(0)
     lut = normalized_lut(cam).reshape(-1)
     n, n_rej, n_st = K.triangulate(
-        METHOD_CODES[method], dec.proj_x.reshape(-1), dec.proj_y.reshape(-1), dec.reasons.reshape(-1), lut,
+        METHOD_CODES[method], W, dec.proj_x.reshape(-1), dec.proj_y.reshape(-1), dec.reasons.reshape(-1), lut,
         R, t, pk, und, has_dist, mode == "ray",
         partner.table, partner.R_ab, partner.o_ab, float(alpha), float(max_ray_gap_mm),
         np.ascontiguousarray(Tb[:3, :3]), np.ascontiguousarray(Tb[:3, 3]),
