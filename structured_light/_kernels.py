@@ -32,7 +32,7 @@ R_INCONS = 16
 
 
 # ---------------------------------------------------------------------- bits
-@nb.njit(inline="always", **_JIT)
+@nb.njit(**_JIT)
 def _axis_row(stack, v, pos, neg, thr_row, use_thr, unc_thr, robust, ld, lg, code, prev, nunc):
     """Binary code, uncertain-bit count of one image row for one Gray axis (MSB first)."""
     W = code.size
@@ -73,7 +73,7 @@ def _axis_row(stack, v, pos, neg, thr_row, use_thr, unc_thr, robust, ld, lg, cod
                     nunc[u] += 1
 
 
-@nb.njit(inline="always", **_JIT)
+@nb.njit(**_JIT)
 def _finish_axis(code, nunc, clip, r, off, size, max_unc):
     for u in range(code.size):
         c = code[u] - off
@@ -624,57 +624,6 @@ def triangulate(
                 cam[k] = cam_id
             k += 1
     return k - out0, n_rej, n_st
-
-
-@nb.njit(**_JIT)
-def depth_sensitivity_ratio(
-    px, py, reasons, lut, W, step, R, t, pk, p_und, p_has_dist, table, Rab, oab, dx_code,
-):  # pragma: no cover - compiled
-    """Stereo over projector depth change for a +``dx_code`` column shift, on a pixel grid every ``step`` px.
-
-    Returns the ratios of the pixels where both depths exist (plane mode).
-    """
-    G = _rt(R, t)
-    S = _rt(Rab, oab)
-    PK = (pk[0], pk[1], pk[2], pk[3], pk[4])
-    th, tw = table.shape[0], table.shape[1]
-    n = px.size
-    H = n // W
-    out = np.empty(((H + step - 1) // step) * ((W + step - 1) // step), np.float64)
-    m = 0
-    for v in range(step // 2, H, step):
-        for u in range(step // 2, W, step):
-            i = v * W + u
-            if reasons[i] != 0:
-                continue
-            x = np.float64(px[i])
-            y = np.float64(py[i])
-            if math.isnan(y) or not (0 <= x and x + dx_code <= tw - 1 and 0 <= y <= th - 1):
-                continue
-            dx = np.float64(lut[2 * i])
-            dy = np.float64(lut[2 * i + 1])
-            x0, y0, fx, fy = _cell(x, y, table.shape[1], table.shape[0])
-            xb0 = _lerp4(table[y0, x0, 0], table[y0, x0 + 1, 0], table[y0 + 1, x0, 0], table[y0 + 1, x0 + 1, 0], fx, fy)
-            yb0 = _lerp4(table[y0, x0, 1], table[y0, x0 + 1, 1], table[y0 + 1, x0, 1], table[y0 + 1, x0 + 1, 1], fx, fy)
-            x0, y0, fx, fy = _cell(x + dx_code, y, table.shape[1], table.shape[0])
-            xb1 = _lerp4(table[y0, x0, 0], table[y0, x0 + 1, 0], table[y0 + 1, x0, 0], table[y0 + 1, x0 + 1, 0], fx, fy)
-            yb1 = _lerp4(table[y0, x0, 1], table[y0, x0 + 1, 1], table[y0 + 1, x0, 1], table[y0 + 1, x0 + 1, 1], fx, fy)
-            s0, g0, _, _, _ = _stereo_ray(dx, dy, xb0, yb0, S)
-            s1, g1, _, _, _ = _stereo_ray(dx, dy, xb1, yb1, S)
-            if math.isnan(g0) or math.isnan(g1) or not (s0 > 0):
-                continue
-            if p_has_dist:
-                x0, y0, fx, fy = _cell(x, y, p_und.shape[1], p_und.shape[0])
-                xp = _lerp4(p_und[y0, x0, 0], p_und[y0, x0 + 1, 0], p_und[y0 + 1, x0, 0], p_und[y0 + 1, x0 + 1, 0], fx, fy)
-                yp = _lerp4(p_und[y0, x0, 1], p_und[y0, x0 + 1, 1], p_und[y0 + 1, x0, 1], p_und[y0 + 1, x0 + 1, 1], fx, fy)
-            else:
-                xp, yp = _projector_linear(x, y, PK)
-            sens = _plane_point(dx, dy, xp, yp, G)[4] / pk[0]
-            r = (s1 - s0) / (sens * dx_code)
-            if math.isfinite(r):
-                out[m] = r
-                m += 1
-    return out[:m]
 
 
 @nb.njit(**_JIT)

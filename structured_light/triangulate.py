@@ -433,25 +433,55 @@ def triangulate_camera(
     return int(n), int(n_rej), int(n_st)
 
 
+def _table_at(table: np.ndarray, xy: np.ndarray) -> np.ndarray:
+    """(N, 2) bilinear values of an (h, w, 2) table at (N, 2) (x, y); NaN outside or next to an empty cell."""
+    h, w = table.shape[:2]
+    x, y = xy[:, 0], xy[:, 1]
+    inside = (x >= 0) & (y >= 0) & (x <= w - 1) & (y <= h - 1)
+    x0 = np.clip(np.floor(np.where(inside, x, 0)), 0, w - 2).astype(np.int64)
+    y0 = np.clip(np.floor(np.where(inside, y, 0)), 0, h - 2).astype(np.int64)
+    fx = (x - x0)[:, None]
+    fy = (y - y0)[:, None]
+    out = (table[y0, x0] * (1 - fx) + table[y0, x0 + 1] * fx) * (1 - fy) + (
+        table[y0 + 1, x0] * (1 - fx) + table[y0 + 1, x0 + 1] * fx) * fy
+    out[~inside] = np.nan
+    return out
+
+
 def depth_sensitivity_ratio(
     cam: PinholeModel, projector: PinholeModel, dec: CameraDecode, partner: StereoPartner, *, step_px: int = 37
 ) -> np.ndarray:
     """Ratios of stereo to projector depth change for a +1 projector-column code error, sampled.
 
-    On a pixel grid every ``step_px`` px: the change of the stereo depth when
-    this camera's column code is off by one projector pixel, over the change of
-    the camera-projector (plane) depth. Used to weight the two depths in
-    ``both``.
+    On a pixel grid every ``step_px`` px (plain numpy: a few thousand pixels):
+    the change of the stereo depth when this camera's column code is off by
+    one projector pixel, over the change of the camera-projector (plane)
+    depth. Used to weight the two depths in ``both``.
 
     Returns:
         (M,) float64 finite ratios.
     """
-    W, _ = dec.image_size
-    R, t, pk, und, has_dist = _projector_constants(cam, projector)
-    return K.depth_sensitivity_ratio(
-        dec.proj_x.reshape(-1), dec.proj_y.reshape(-1), dec.reasons.reshape(-1), normalized_lut(cam).reshape(-1),
-        W, int(step_px), R, t, pk, und, has_dist, partner.table, partner.R_ab, partner.o_ab, 1.0,
-    )
+    W, H = dec.image_size
+    s = int(step_px)
+    vv, uu = np.meshgrid(np.arange(s // 2, H, s), np.arange(s // 2, W, s), indexing="ij")
+    pix = (vv * W + uu).ravel()
+    pix = pix[dec.valid.reshape(-1)[pix] & np.isfinite(dec.proj_y.reshape(-1)[pix])]
+    if pix.size == 0:
+        return np.zeros(0)
+    xy_n = normalized_lut(cam).reshape(-1, 2)[pix].astype(np.float64)
+    pxy = np.stack([dec.proj_x.reshape(-1)[pix], dec.proj_y.reshape(-1)[pix]], axis=1).astype(np.float64)
+    d1 = np.concatenate([xy_n, np.ones((pix.size, 1))], axis=1)
+    depth = []
+    for shift in (0.0, 1.0):
+        xb = _table_at(partner.table, pxy + np.array([shift, 0.0]))
+        d2 = np.concatenate([xb, np.ones((pix.size, 1))], axis=1) @ partner.R_ab.T
+        _, _, s_par, _ = ray_ray_midpoint(np.zeros(3), d1, partner.o_ab, d2)
+        depth.append(s_par)
+    _, _, sens = triangulate_projector_pixels(cam, projector, xy_n, pxy, mode="plane")
+    ratio = (depth[1] - depth[0]) / sens
+    ok = np.isfinite(ratio) & (depth[0] > 0)
+    return ratio[ok]
+
 
 def write_cloud_ply(cloud: DecodedCloud, path: str | os.PathLike) -> Path:
     """Write a cloud as binary PLY (atomically: temporary file + rename).
