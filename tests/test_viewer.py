@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import csv
 import io
+import json
 import os
 import shutil
 import signal
@@ -43,6 +44,9 @@ def viewer_results(sample_results, tmp_path_factory) -> Path:
     root = tmp_path_factory.mktemp("viewer_batch")
     shutil.copytree(sample_results / "zigzag", root / "zigzag")
     shutil.copytree(sample_results / "zigzag", root / "zigzag-fine")
+    # "zigzag" stands for an unrefined result (the pipeline refines by default)
+    for name in ("fine_path.csv", "poses.json"):
+        (root / "zigzag" / name).unlink(missing_ok=True)
     coarse = load_result_set(root / "zigzag").coarse
     rng = np.random.default_rng(0)
     idx = np.arange(0, len(coarse), 2)
@@ -53,6 +57,13 @@ def viewer_results(sample_results, tmp_path_factory) -> Path:
         groove={"depth_mm": np.full(len(idx), 10.0)},
     )
     write_path_csv(fine, root / "zigzag-fine" / "fine_path.csv")
+    # the planted fine path replaces the pipeline's: drop the report's figures of the real one
+    rep_file = root / "zigzag-fine" / "report.json"
+    rep = json.loads(rep_file.read_text())
+    for key in ("fine", "fine_vs_coarse", "groove"):
+        rep["accuracy"].pop(key, None)
+    rep_file.write_text(json.dumps(rep))
+    (root / "zigzag-fine" / "poses.json").unlink(missing_ok=True)
     return root
 
 
