@@ -64,6 +64,12 @@ def viewer_results(sample_results, tmp_path_factory) -> Path:
         rep["accuracy"].pop(key, None)
     rep_file.write_text(json.dumps(rep))
     (root / "zigzag-fine" / "poses.json").unlink(missing_ok=True)
+    # a multi-pass plan on the planted fine path (as `run --passes` writes it)
+    from pose.multipass import GrooveProfile, plan_passes, plan_to_dict
+
+    m = len(idx)
+    plan = plan_passes(GrooveProfile(np.full(m, 10.5), np.full(m, 60.0), np.zeros(m), np.full(m, 1.5)))
+    (root / "zigzag-fine" / "passes.json").write_text(json.dumps(plan_to_dict(plan)))
     return root
 
 
@@ -204,6 +210,17 @@ def test_dropdown_switches_sets(viewer, viewer_results):
     assert viewer.gui_pose_src.value == "fine" and viewer.pose_path.source == "fine"
     assert len(viewer.poses) == len(fine) + 2
     assert "| fine (viewer) |" in viewer.gui_table.content  # the report has no fine figures: computed here
+    # the planned beads, one node per bead, selectable per layer
+    plan = json.loads((viewer_results / "zigzag-fine" / "passes.json").read_text())
+    layers = sorted({b["layer"] for b in plan["beads"]})
+    assert viewer.gui_layer.options == ("all", *map(str, layers))
+    first = plan["beads"][0]
+    h = viewer.server.scene.get_handle_by_name(f"/beads/layer{first['layer']}/bead{first['bead']}")
+    assert h is not None and h.points.shape == (len(fine) - 1, 2, 3)
+    viewer.gui_layer.value = str(layers[-1])
+    assert not h.visible
+    last = plan["beads"][-1]
+    assert viewer.server.scene.get_handle_by_name(f"/beads/layer{last['layer']}/bead{last['bead']}").visible
 
 
 def test_clicking_a_torch_frame_shows_pose_and_error(viewer):

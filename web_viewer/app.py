@@ -22,6 +22,7 @@ run is busy are coalesced so only the latest value is computed.
 
 from __future__ import annotations
 
+import json
 import logging
 import threading
 import time
@@ -289,6 +290,9 @@ class ViewerApp:
                 handle = gui.add_button_group(label, group, hint=hint)
                 handle.on_click(self._export_clicked)
                 self.gui_export.update(dict.fromkeys(group, handle))
+        with gui.add_folder("Passes", expand_by_default=False):
+            self.gui_layer = gui.add_dropdown("layer", ("all",), initial_value="all",
+                                              hint="planned multi-pass beads (globallocal run --passes / plan-passes)")
         with gui.add_folder("Station"):
             self.gui_station = gui.add_markdown("<small>click a torch frame</small>")
         with gui.add_folder("Accuracy and timing"):
@@ -311,6 +315,7 @@ class ViewerApp:
         self.gui_work.on_update(job("poses", self._rerun_poses))
         self.gui_travel.on_update(job("poses", self._rerun_poses))
         self.gui_pose_src.on_update(job("poses", self._rerun_poses))
+        self.gui_layer.on_update(lambda _e: self._show_layer())
 
     @staticmethod
     def _legend() -> str:
@@ -380,6 +385,7 @@ class ViewerApp:
         self._draw_static()
         self._draw_cloud()
         self._draw_paths()
+        self._draw_beads(path)
         if res.poses is not None:
             self.poses = res.poses
             self.pose_path = res.fine if res.fine is not None else res.coarse
@@ -476,6 +482,42 @@ class ViewerApp:
             self._draw_path("truth", res.truth)
             self._draw_path("coarse", self.coarse)
             self._draw_path("fine", res.fine)
+
+    def _draw_beads(self, folder: Path) -> None:
+        """Planned beads (``passes.json``) as lines along the fine path, one colour per layer."""
+        scene = self.server.scene
+        scene.remove_by_name("/beads")
+        self._bead_handles: dict[int, list] = {}
+        res = self.result
+        plan_file = Path(folder) / "passes.json"
+        if res is None or res.fine is None or not plan_file.is_file():
+            self.gui_layer.options = ("all",)
+            return
+        plan = json.loads(plan_file.read_text())
+        fine = res.fine
+        n, a = fine.normals_base, fine.tangents_base
+        lat = np.cross(n, a)
+        lat /= np.linalg.norm(lat, axis=1, keepdims=True)
+        layers = sorted({int(b["layer"]) for b in plan["beads"]})
+        cmap = np.array([(230, 120, 40), (60, 160, 230), (120, 200, 80), (200, 90, 200), (240, 200, 60),
+                         (90, 220, 210), (250, 110, 130)], np.uint8)
+        for b in plan["beads"]:
+            oy, oz = np.asarray(b["offset_y_mm"]), np.asarray(b["offset_z_mm"])
+            if oy.shape != (len(fine),):
+                continue
+            pts = (fine.points_base + lat * oy[:, None] + n * oz[:, None]).astype(np.float32)
+            color = cmap[layers.index(int(b["layer"])) % len(cmap)]
+            h = scene.add_line_segments(f"/beads/layer{b['layer']}/bead{b['bead']}", _segments(pts), color,
+                                        thickness=5.0, thickness_units="screen")
+            self._bead_handles.setdefault(int(b["layer"]), []).append(h)
+        self.gui_layer.options = ("all", *map(str, layers))
+        self._set_quietly(self.gui_layer, "all")
+
+    def _show_layer(self) -> None:
+        sel = self.gui_layer.value
+        for layer, handles in getattr(self, "_bead_handles", {}).items():
+            for h in handles:
+                h.visible = sel == "all" or sel == str(layer)
 
     def _draw_poses(self) -> None:
         poses = self.poses
