@@ -153,13 +153,15 @@ def refine_path(
             for _round in range(3):
                 est = _end_estimate(meas, masses, kinds, side, sensor.sheet_sigma_mm, cfg.min_confidence)
                 ends[side] = est
-                if est is None or est["transition"] or not scanner.can_replan:
+                if est is None or not scanner.can_replan:
                     break
                 lo, hi = sorted((est["s_in"], est["s_out"]))
-                if hi - lo <= 0.15:
+                if hi - lo <= 0.15 and abs(est["s_stop"] - est["s_out"]) <= 1.0:
                     break
-                extra = lo + (hi - lo) * np.array([0.25, 0.5, 0.75])
-                kind = np.full(3, 1 if side == "start" else 2, np.int8)
+                # fresh frames over the bracket and the misses after it (a miss may be noise)
+                lo, hi = sorted((est["s_in"], est["s_stop"]))
+                extra = lo + (hi - lo) * (np.arange(1, 5) / 5.0)
+                kind = np.full(len(extra), 1 if side == "start" else 2, np.int8)
                 run(plan_stations(coarse, extra, sensor=sensor, standoff_mm=cfg.standoff_mm, kind=kind,
                                   step_mm=cfg.step_mm), len(meas))
     ts = time.perf_counter()
@@ -338,24 +340,34 @@ def _end_estimate(meas: list[FrameMeasurement], masses: list[float], kinds: list
     if side == "start":
         order = order[::-1]
     seq_s, seq_f = s[order], f[order]
-    # the outermost frame still on the part (frames lost inside to spatter or a
-    # failed stripe do not end the seam), then the next one outward
-    inner = np.flatnonzero(seq_f >= 0.5)
-    if len(inner) == 0:
+    conf_ok = np.array([meas[i].confidence >= 0.3 for i in order])
+    on = (seq_f >= 0.5) & conf_ok
+    # walk outward: up to two failed frames in a row (spatter, a lost stripe) do not
+    # end the seam, a third does; the end lies after the last frame still on the part
+    k, misses, stop = -1, 0, len(on) - 1
+    for i in range(len(on)):
+        if on[i]:
+            k, misses = i, 0
+        else:
+            misses += 1
+            if misses >= 3:
+                stop = i
+                break
+    if k < 0 or k + 1 >= len(seq_f):
         return None
-    k = int(inner[-1])
-    if k + 1 >= len(seq_f):
-        return None
-    s_in, s_out = float(seq_s[k]), float(seq_s[k + 1])
+    s_in, s_out, s_stop = float(seq_s[k]), float(seq_s[k + 1]), float(seq_s[stop])
     sign = 1.0 if side == "end" else -1.0
-    # transition frames: clearly dimmed (mass fluctuates by ~10 % inside), next to the bracket
-    reach = abs(s_out - s_in) + 3.0 * sigma_mm
-    tr = (seq_f > 0.3) & (seq_f < 0.85) & (np.abs(seq_s - 0.5 * (s_in + s_out)) <= reach)
+    # transition frames: clearly dimmed (mass fluctuates by ~10 % inside; fume haze
+    # dims whole frames), at the bracket's inner end or inside it
+    lo_b, hi_b = sorted((s_in, s_out))
+    tr = (seq_f > 0.3) & (seq_f < 0.85) & conf_ok & (seq_s >= lo_b - 1e-9) & (seq_s <= hi_b + 1e-9)
+    out = {"s_in": s_in, "s_out": s_out, "s_stop": s_stop, "transition": bool(tr.any()), "frames": int(tr.sum())}
     if tr.any():
         est = seq_s[tr] + sign * sigma_mm * norm.ppf(np.clip(seq_f[tr], 1e-3, 1 - 1e-3))
-        return {"s_edge": float(np.mean(est)), "s_in": s_in, "s_out": s_out, "transition": True,
-                "frames": int(tr.sum())}
-    return {"s_edge": 0.5 * (s_in + s_out), "s_in": s_in, "s_out": s_out, "transition": False, "frames": 0}
+        out["s_edge"] = float(np.clip(np.mean(est), lo_b - 2 * sigma_mm, hi_b + 2 * sigma_mm))
+    else:
+        out["s_edge"] = 0.5 * (s_in + s_out)
+    return out
 
 
 # ------------------------------------------------------------ helpers

@@ -53,6 +53,7 @@ from dataclasses import dataclass, field
 from typing import Protocol
 
 import cv2
+import numba
 import numpy as np
 
 log = logging.getLogger(__name__)
@@ -272,6 +273,84 @@ def _failed(flags: list[str], t0: float, roi=(0, 0, 0, 0), info: dict | None = N
 
 
 # ---------------------------------------------------------------- centre line
+@numba.njit(cache=True, nogil=True)
+def _band_gather(med, cols, top, nbr):  # noqa: ANN001, ANN202 - numba kernel
+    """Band of ``nbr`` rows from ``top[j]`` in column ``cols[j]`` of ``med``; the column's
+    background (the darker of the mean of its first and last 3 rows) and its peak."""
+    n = cols.shape[0]
+    band = np.empty((nbr, n), med.dtype)
+    bgc = np.empty(n, np.float32)
+    pk = np.empty(n, np.float32)
+    for j in range(n):
+        c = cols[j]
+        t = top[j]
+        mx = 0.0
+        for r in range(nbr):
+            x = med[t + r, c]
+            band[r, j] = x
+            if x > mx:
+                mx = x
+        a = (float(band[0, j]) + float(band[1, j]) + float(band[2, j])) / 3.0
+        b = (float(band[nbr - 1, j]) + float(band[nbr - 2, j]) + float(band[nbr - 3, j])) / 3.0
+        bgc[j] = min(a, b)
+        pk[j] = mx
+    return band, bgc, pk
+
+
+@numba.njit(cache=True, nogil=True)
+def _band_centroids(band, mask, bgc, hw, vmax):  # noqa: ANN001, ANN202 - numba kernel
+    """Eq. 9 per column: grey-gravity centre of ``band - bgc`` (clipped at 0, inside
+    ``mask``) in ``+-hw`` rows around the (last) peak row. Returns centre, mass,
+    second-moment width, peak value, and whether the centre pixel is saturated."""
+    nbr, n = band.shape
+    centre = np.empty(n)
+    mass = np.empty(n)
+    sig = np.empty(n)
+    peak = np.empty(n)
+    sat = np.zeros(n, np.bool_)
+    for j in range(n):
+        bg = bgc[j]
+        best = -1.0
+        c0 = 0
+        for r in range(nbr):
+            if mask[r, j]:
+                w = float(band[r, j]) - bg
+                if w < 0.0:
+                    w = 0.0
+                if w >= best:
+                    best = w
+                    c0 = r
+        peak[j] = best if best > 0.0 else 0.0
+        lo = max(0, c0 - hw[j])
+        hi = min(nbr - 1, c0 + hw[j])
+        s0 = 0.0
+        s1 = 0.0
+        s2 = 0.0
+        for r in range(lo, hi + 1):
+            if mask[r, j]:
+                w = float(band[r, j]) - bg
+                if w > 0.0:
+                    s0 += w
+                    s1 += w * r
+                    s2 += w * r * r
+        mass[j] = s0
+        if s0 > 0.0:
+            mu = s1 / s0
+            centre[j] = mu
+            var = s2 / s0 - mu * mu
+            sig[j] = math.sqrt(var) if var > 0.0 else 0.0
+        else:
+            centre[j] = c0
+            sig[j] = 0.0
+        ci = int(centre[j] + 0.5)
+        if ci < 0:
+            ci = 0
+        if ci > nbr - 1:
+            ci = nbr - 1
+        sat[j] = float(band[ci, j]) >= vmax
+    return centre, mass, sig, peak, sat
+
+
 @dataclass(frozen=True)
 class _Centres:
     u: np.ndarray  # distorted column of each centre (int)
@@ -400,53 +479,31 @@ def _centre_line(img: np.ndarray, cfg: StripeConfig) -> _Centres | str:
     # band of rows following the trace (straightened), gathered with one take
     nb = 2 * R + 1
     top = np.clip(np.rint(vt).astype(np.int32) - R, v0, v1 - nb) - v0
-    ms_ = medroi.shape[1]
-    flat = (top * ms_ + (u - u0).astype(np.int32))[None, :] + (np.arange(nb, dtype=np.int32) * ms_)[:, None]
-    band = np.take(medroi.ravel(), flat)
+    band, bgc, colpk = _band_gather(medroi, (u - u0).astype(np.int64), top.astype(np.int64), nb)
     band8 = (band >> 8).astype(np.uint8) if band.dtype == np.uint16 else band
-    bf = band.astype(np.float32)
-    bgc = np.minimum(cv2.reduce(bf[:3], 0, cv2.REDUCE_AVG), cv2.reduce(bf[-3:], 0, cv2.REDUCE_AVG))
     # Otsu's threshold, lowered per column where the stripe is dim (grazing walls):
     # at most halfway between the local background and the column's peak
     thr, _ = cv2.threshold(band8, 0, 1, cv2.THRESH_BINARY | cv2.THRESH_OTSU)
     thr_full = float(thr) * (257.0 if band.dtype == np.uint16 else 1.0)
-    colpk = cv2.reduce(bf, 0, cv2.REDUCE_MAX)
     thr_col = np.minimum(np.float32(thr_full), 0.5 * (bgc + colpk))
-    mask = (bf > thr_col).view(np.uint8)
+    mask = (band > thr_col[None, :]).view(np.uint8)
     mask = cv2.morphologyEx(mask, cv2.MORPH_OPEN, cv2.getStructuringElement(cv2.MORPH_RECT, (3, 3)))
     d = int(math.ceil(1.5 * cfg.stripe_sigma_px * math.sqrt(1.0 + kmax**2)))
     mask = cv2.dilate(mask, np.ones((2 * d + 1, 1), np.uint8))
-    bf -= bgc
-    np.maximum(bf, 0.0, out=bf)
-    bf *= mask
-    peak = bf.max(axis=0)
-    c0 = ((bf == peak[None, :]) * np.arange(nb, dtype=np.int16)[:, None]).max(axis=0)
-    col_ok = peak >= cfg.min_peak_dn * scale
-    # eq. 9 grey gravity centre in a window of +-(3 sigma + 1) around the peak
+    # eq. 9 grey gravity centre (background subtracted, inside the mask) in a
+    # window of +-(3 sigma + 1) rows around the column's peak
     slope = np.minimum(np.abs(np.gradient(vt)) / cstep if len(vt) > 1 else np.zeros(1), cfg.max_slope)
     sig_exp = cfg.stripe_sigma_px * np.sqrt(1.0 + slope**2)
-    hw = (np.ceil(3.0 * sig_exp) + 1).astype(np.int16)
-    r16 = np.arange(nb, dtype=np.int16)[:, None]
-    win = np.abs(r16 - np.rint(c0).astype(np.int16)[None, :]) <= hw[None, :]
-    bf *= win
-    r = np.arange(nb, dtype=np.float32)[:, None]
-    mass = cv2.reduce(bf, 0, cv2.REDUCE_SUM).ravel()
-    m1 = cv2.reduce(bf * r, 0, cv2.REDUCE_SUM).ravel()
-    m2 = cv2.reduce(bf * (r * r), 0, cv2.REDUCE_SUM).ravel()
-    with np.errstate(invalid="ignore", divide="ignore"):
-        centre = np.where(mass > 0, m1 / mass, c0).astype(np.float64)
-    with np.errstate(invalid="ignore", divide="ignore"):
-        var = m2.astype(np.float64) / mass - centre.astype(np.float64) ** 2
-    sig = np.sqrt(np.maximum(np.nan_to_num(var), 0.0))
+    hw = (np.ceil(3.0 * sig_exp) + 1).astype(np.int64)
+    centre, mass, sig, peak, sat = _band_centroids(band, mask, bgc, hw, float(vmax_dn))
+    col_ok = peak >= cfg.min_peak_dn * scale
     width_ok = (sig >= 0.3 * sig_exp) & (sig <= 2.5 * sig_exp + 1.0)
     inside = (centre >= 1) & (centre <= nb - 2)
     good = col_ok & width_ok & inside & (mass > 0)
-    ci = np.clip(np.rint(centre).astype(np.int64), 0, nb - 1)
-    sat = band[ci, np.arange(len(u))] >= vmax_dn
     info.update(otsu=thr_full, band_rows=nb, columns=int(len(u)), column_step=cstep)
     return _Centres(
         u=u[good].astype(np.float64),
-        v=(top[good] + v0 + centre[good].astype(np.float64)),
+        v=(top[good] + v0 + centre[good]),
         mass=mass[good].astype(np.float64),
         sat=sat[good],
         roi=(v0, v1, u0, u1),
