@@ -354,6 +354,25 @@ def _projector_linear(x, y, pk):
 
 
 @nb.njit(**_JIT)
+def _undistort_refine(x, y, xd, yd, D):
+    """Undistorted normalised coordinates (x, y) -> exact by fixed-point steps (OpenCV's ``undistortPoints``).
+
+    ``(xd, yd)``: distorted normalised coordinates; ``D`` = (k1, k2, p1, p2, k3).
+    Started from the bilinear table value (error about 1e-8), four steps reach
+    double precision.
+    """
+    k1, k2, p1, p2, k3 = D
+    for _ in range(4):
+        r2 = x * x + y * y
+        icdist = 1.0 / (1.0 + ((k3 * r2 + k2) * r2 + k1) * r2)
+        ddx = 2.0 * p1 * x * y + p2 * (r2 + 2.0 * x * x)
+        ddy = p1 * (r2 + 2.0 * y * y) + 2.0 * p2 * x * y
+        x = (xd - ddx) * icdist
+        y = (yd - ddy) * icdist
+    return x, y
+
+
+@nb.njit(**_JIT)
 def _plane_point(dx, dy, xp, yp, G):
     """Camera ray (dx, dy, 1) against the projector column plane x = xp z: (X, Y, Z, ray gap, dZ/dxp).
 
@@ -426,7 +445,7 @@ def _stereo_ray(dx, dy, xb, yb, S):
 def triangulate(
     method, W, px, py, reasons, lut,
     R, t, pk, p_und, p_has_dist, ray_mode,
-    table, Rab, oab, alpha, max_gap,
+    table, Rab, oab, max_jump, alpha, max_gap,
     Rb, tb, white, contrast, refined, inv_full, q_contrast,
     write, out0, pts, pix, col, qual, cam, cam_id,
 ):  # pragma: no cover - compiled
@@ -435,6 +454,8 @@ def triangulate(
     ``method``: 0 projector, 1 stereo, 2 both (projector depth fused along the
     camera ray with the stereo depth ``alpha z_p + (1 - alpha) z_s`` where the
     stereo match exists; disagreement above ``max_gap`` rejects the pixel).
+    The stereo match reads the other camera's table bilinearly, unless two
+    neighbouring corners differ by more than ``max_jump`` (normalised units).
     With ``write`` the points are written from index ``out0`` on: base-frame
     points (``Rb``, ``tb``), pixel index, grey colour, quality, camera id.
 
@@ -450,6 +471,7 @@ def triangulate(
     a00, a01, a02, a10, a11, a12, a20, a21, a22, o0, o1, o2 = S
     b00, b01, b02, b10, b11, b12, b20, b21, b22, tb0, tb1, tb2 = _rt(Rb, tb)
     PK = (pk[0], pk[1], pk[2], pk[3], pk[4])
+    PD = (pk[5], pk[6], pk[7], pk[8], pk[9])
     ifx = 1.0 / pk[0]
     ify = 1.0 / pk[1]
     cxp = pk[2]
@@ -520,6 +542,7 @@ def triangulate(
                                 p_und[y0 + 1, x0 + 1, 0], fx, fy)
                     yp = _lerp4(p_und[y0, x0, 1], p_und[y0, x0 + 1, 1], p_und[y0 + 1, x0, 1],
                                 p_und[y0 + 1, x0 + 1, 1], fx, fy)
+                    xp, yp = _undistort_refine(xp, yp, (x - PK[2]) / PK[0], (y - PK[3]) / PK[1], PD)
                 else:
                     xp, yp = _projector_linear(x, y, PK)
                 if ray_mode:
@@ -541,10 +564,15 @@ def triangulate(
                 fy = y - y0
                 j = 2 * (y0 * tw + x0)
                 j2 = j + 2 * tw
-                xbs[u] = (tab[j] * (1 - fx) + tab[j + 2] * fx) * (1 - fy) + (
-                    tab[j2] * (1 - fx) + tab[j2 + 2] * fx) * fy
-                ybs[u] = (tab[j + 1] * (1 - fx) + tab[j + 3] * fx) * (1 - fy) + (
-                    tab[j2 + 1] * (1 - fx) + tab[j2 + 3] * fx) * fy
+                xa, xb_, xc, xd = tab[j], tab[j + 2], tab[j2], tab[j2 + 2]
+                ya, yb_, yc, yd = tab[j + 1], tab[j + 3], tab[j2 + 1], tab[j2 + 3]
+                # no interpolation across a jump of the other camera's position (a depth step)
+                jump = max(abs(xb_ - xa), abs(xd - xc), abs(xc - xa), abs(xd - xb_),
+                           abs(yb_ - ya), abs(yd - yc), abs(yc - ya), abs(yd - yb_))
+                xbs[u] = (xa * (1 - fx) + xb_ * fx) * (1 - fy) + (xc * (1 - fx) + xd * fx) * fy
+                ybs[u] = (ya * (1 - fx) + yb_ * fx) * (1 - fy) + (yc * (1 - fx) + yd * fx) * fy
+                if not (jump <= max_jump):
+                    xbs[u] = nan
             for u in range(W):  # closest approach of (0, (dx, dy, 1)) and (o, d2), branch-free
                 i = base + u
                 dx = np.float64(lut[2 * i])

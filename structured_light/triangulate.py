@@ -21,8 +21,9 @@ normalised coordinates (:func:`normalized_lut`), computed exactly with
 every ``LUT_STEP`` px and interpolated bilinearly in between (error about 3e-4 px
 on the reference lens, 2e-5 mm at 500 mm). A projector with distortion gets an
 exact table at its integer pixels (:func:`projector_undistortion_table`), read
-bilinearly at the decoded sub-pixel (column, row). Both tables are cached per
-calibration.
+bilinearly at the decoded sub-pixel (column, row) and refined to double
+precision with OpenCV's fixed-point undistortion steps. Both tables are cached
+per calibration.
 
 The per-pixel work runs in compiled loops (:mod:`structured_light._kernels`)
 over the valid pixels only, in float64 arithmetic, writing the cloud arrays in
@@ -111,8 +112,8 @@ def projector_undistortion_table(projector: PinholeModel) -> np.ndarray:
     """(height, width, 2) float64 exact undistorted normalised coordinates of the projector's pixel centres.
 
     Cached per calibration; read-only. The triangulation reads it bilinearly at
-    decoded sub-pixel coordinates (error below 1e-8 in normalised units for the
-    distortions of this project's projectors).
+    decoded sub-pixel coordinates (the starting point, about 1e-8 in normalised
+    units) and refines that with a few fixed-point undistortion steps.
     """
     key = _lut_key(projector, "proj")
     hit = _LUT_CACHE.get(key)
@@ -264,7 +265,7 @@ def _projector_constants(cam: PinholeModel, projector: PinholeModel) -> tuple:
     """Kernel arguments of the camera-projector geometry: (R, t, intrinsics, undistortion table, has_distortion)."""
     R, t = _relative(projector, cam)
     Kp = projector.K
-    pk = np.array([Kp[0, 0], Kp[1, 1], Kp[0, 2], Kp[1, 2], Kp[0, 1]], np.float64)
+    pk = np.concatenate([[Kp[0, 0], Kp[1, 1], Kp[0, 2], Kp[1, 2], Kp[0, 1]], projector.dist[:5]]).astype(np.float64)
     if projector.has_distortion:
         und = projector_undistortion_table(projector)
     else:
@@ -282,16 +283,24 @@ class StereoPartner:
             where the other camera did not see it (:func:`stereo_table`).
         R_ab: (3, 3) rotation of the other camera's frame into this camera's frame.
         o_ab: (3,) the other camera's optical centre in this camera's frame, mm.
+        max_jump: Largest step between the table entries of neighbouring
+            projector pixels that is interpolated (normalised units); a larger
+            step is a depth discontinuity and gives no match.
     """
 
     table: np.ndarray
     R_ab: np.ndarray
     o_ab: np.ndarray
+    max_jump: float = np.inf
 
     @staticmethod
-    def of(cam: PinholeModel, other: PinholeModel, table: np.ndarray) -> StereoPartner:
+    def of(cam: PinholeModel, other: PinholeModel, table: np.ndarray, *, max_jump_px: float = 4.0) -> StereoPartner:
+        """The partner ``other`` of ``cam`` with its table; ``max_jump_px`` in the other camera's pixels."""
+        if not max_jump_px > 0:
+            raise ValueError(f"max_jump_px must be > 0, got {max_jump_px}")
         T = cam.T_dev_base @ other.T_base_dev
-        return StereoPartner(table, np.ascontiguousarray(T[:3, :3]), np.ascontiguousarray(T[:3, 3]))
+        return StereoPartner(table, np.ascontiguousarray(T[:3, :3]), np.ascontiguousarray(T[:3, 3]),
+                             float(max_jump_px) / float(other.K[0, 0]))
 
 
 def stereo_table(cam: PinholeModel, dec: CameraDecode, *, max_std_px: float = 0.5) -> np.ndarray:
@@ -412,7 +421,7 @@ def triangulate_camera(
         raise ValueError(f"decode is {W}x{H} but {cam.name} is {cam.width}x{cam.height}")
     R, t, pk, und, has_dist = _projector_constants(cam, projector)
     if partner is None:
-        partner = StereoPartner(np.full((2, 2, 2), np.nan), np.eye(3), np.zeros(3))
+        partner = StereoPartner(np.full((2, 2, 2), np.nan), np.eye(3), np.zeros(3), 0.0)
     Tb = cam.T_base_dev
     write = out is not None
     if out is None:
@@ -421,7 +430,7 @@ def triangulate_camera(
     n, n_rej, n_st = K.triangulate(
         METHOD_CODES[method], W, dec.proj_x.reshape(-1), dec.proj_y.reshape(-1), dec.reasons.reshape(-1), lut,
         R, t, pk, und, has_dist, mode == "ray",
-        partner.table, partner.R_ab, partner.o_ab, float(alpha), float(max_ray_gap_mm),
+        partner.table, partner.R_ab, partner.o_ab, float(partner.max_jump), float(alpha), float(max_ray_gap_mm),
         np.ascontiguousarray(Tb[:3, :3]), np.ascontiguousarray(Tb[:3, 3]),
         dec.white_raw.reshape(-1), dec.contrast_raw.reshape(-1), dec.refined.reshape(-1),
         1.0 / dec.full_scale, float(contrast_full_quality),

@@ -16,5 +16,32 @@ def clean_zigzag():
 
 
 @pytest.fixture(scope="session")
+def clean_straight():
+    """(capture, workpiece) of the straight workpiece, test profile, clean noise, seed 1."""
+    return simulate_capture(SimulateConfig(workpiece="straight", profile="test", noise="clean", seed=1))
+
+
+@pytest.fixture(scope="session")
+def shop_straight():
+    """(capture, workpiece) of the straight workpiece, test profile, shop noise, seed 1."""
+    return simulate_capture(SimulateConfig(workpiece="straight", profile="test", noise="shop", seed=1))
+
+
+@pytest.fixture(scope="session")
+def straight_truth(clean_straight):
+    """(caster, [cam0 truth, cam1 truth]) of the straight workpiece, seed 1, test profile.
+
+    The geometry (workpiece mesh, rig) depends on the seed and profile only, so
+    the per-pixel truth (:func:`structured_light.render.render_pixel_truth`)
+    holds for every noise profile of that seed.
+    """
+    from structured_light.render import render_pixel_truth, scene_caster_for
+
+    cap, wp = clean_straight
+    caster = scene_caster_for(wp)
+    return caster, [render_pixel_truth(caster, c, cap.calibration.projector) for c in cap.calibration.cameras]
+
+
+@pytest.fixture(scope="session")
 def rng():
     return np.random.default_rng(12345)

@@ -1,9 +1,14 @@
-"""Decoding and triangulation against the virtual rig's ground truth (test profile)."""
+"""Decoding and triangulation against the virtual rig's ground truth (test profile).
+
+Captures are rendered once per session (tests/conftest.py); variants that only
+need one camera render just that camera with the renderer the simulator uses.
+"""
 
 from __future__ import annotations
 
 import json
 import shutil
+from dataclasses import replace
 
 import cv2
 import numpy as np
@@ -17,13 +22,24 @@ from globallocal.simulate import simulate_capture
 from structured_light._open3d import o3d
 from structured_light.camera import PinholeModel, look_at
 from structured_light.cloud import INVALID_REASONS
-from structured_light.decode import decode_camera, decode_capture, estimate_phase_gamma
+from structured_light.decode import (
+    REASON_BIT,
+    CameraDecode,
+    decode_camera,
+    decode_capture,
+    estimate_phase_gamma,
+)
 from structured_light.patterns import code_offset, make_sequence, pattern_profile
-from structured_light.render import render_pixel_truth, scene_caster_for
+from structured_light.render import get_noise_profile, render_camera
 from structured_light.triangulate import (
+    CloudBuffers,
+    StereoPartner,
     normalized_lut,
     ray_ray_midpoint,
     read_cloud_ply,
+    stereo_table,
+    to_base,
+    triangulate_camera,
     triangulate_projector_pixels,
     write_cloud_ply,
 )
@@ -31,23 +47,42 @@ from structured_light.triangulate import (
 runner = CliRunner()
 
 
-def _truths(cap, wp):
-    caster = scene_caster_for(wp)
-    return caster, [render_pixel_truth(caster, c, cap.calibration.projector) for c in cap.calibration.cameras]
+def _same_geometry(cap, ref):
+    """Captures of the same workpiece seed and profile share the mesh, so they share the pixel truth."""
+    assert np.array_equal(cap.truth.mesh_vertices, ref.truth.mesh_vertices)
+    assert np.array_equal(cap.calibration.cam0.T_base_dev, ref.calibration.cam0.T_base_dev)
 
 
 @pytest.fixture(scope="module")
-def clean_straight():
-    cap, wp = simulate_capture(SimulateConfig(workpiece="straight", profile="test", noise="clean", seed=1))
-    caster, truths = _truths(cap, wp)
-    return cap, wp, caster, truths
+def clean(clean_straight, straight_truth):
+    """(capture, workpiece, caster, [truth cam0, truth cam1]), clean noise."""
+    return (*clean_straight, *straight_truth)
 
 
 @pytest.fixture(scope="module")
-def shop_straight():
-    cap, wp = simulate_capture(SimulateConfig(workpiece="straight", profile="test", noise="shop", seed=1))
-    caster, truths = _truths(cap, wp)
-    return cap, wp, caster, truths
+def shop(shop_straight, clean_straight, straight_truth):
+    """(capture, workpiece, caster, truths), shop noise."""
+    _same_geometry(shop_straight[0], clean_straight[0])
+    return (*shop_straight, *straight_truth)
+
+
+@pytest.fixture(scope="module")
+def distance_scene(straight_truth):
+    caster = straight_truth[0]
+    scene = o3d.t.geometry.RaycastingScene()
+    scene.add_triangles(o3d.core.Tensor(caster.vertices.astype(np.float32)), o3d.core.Tensor(caster.faces.astype(np.uint32)))
+    return scene
+
+
+def _render_cam0(cap, caster, cfg: SimulateConfig) -> tuple[np.ndarray, tuple]:
+    """cam0 images of ``cfg`` rendered as :func:`simulate_capture` renders them (same patterns, noise, generator)."""
+    cal = cap.calibration
+    patterns = make_sequence((cal.projector.width, cal.projector.height), inverse=cfg.inverse,
+                             phase_steps=cfg.phase_steps, phase_period_px=cfg.phase_period_px)
+    rng = np.random.default_rng(cfg.seed + 7919)
+    r = render_camera(caster, cal.cam0, cal.projector, patterns, get_noise_profile(cfg.noise), rng,
+                      bit_depth=cfg.bit_depth)
+    return r.images, patterns
 
 
 def _check_exact(dec, truth, *, min_complete=0.995, max_rms_px=0.03):
@@ -67,8 +102,8 @@ def _check_exact(dec, truth, *, min_complete=0.995, max_rms_px=0.03):
     assert np.quantile(np.abs(ex), 0.99) < 0.1
 
 
-def test_exact_decoding_clean(clean_straight):
-    cap, _, _, truths = clean_straight
+def test_exact_decoding_clean(clean):
+    cap, _, _, truths = clean
     pw, ph = cap.calibration.projector.width, cap.calibration.projector.height
     assert code_offset(pw) > 0 and code_offset(ph) > 0  # 456 x 570: not powers of two
     for ci in (0, 1):
@@ -76,24 +111,24 @@ def test_exact_decoding_clean(clean_straight):
         _check_exact(dec, truths[ci])
 
 
-def test_no_inverse_and_16bit(clean_straight):
-    cap8, _, _, truths = clean_straight
+def test_no_inverse_and_16bit(clean):
+    """No inverse frames (the clean set without them: with clean noise every frame is rendered on its own,
+    so this is exactly what ``simulate --no-inverse`` renders) and a 16-bit cam0 render."""
+    cap8, _, caster, truths = clean
     dec8 = decode_camera(cap8.images[0], cap8.patterns, (456, 570))
     shadow8 = (dec8.primary == INVALID_REASONS.index("shadow")).mean()
-    for cfg in (
-        SimulateConfig(workpiece="straight", profile="test", noise="clean", seed=1, inverse=False),
-        SimulateConfig(workpiece="straight", profile="test", noise="clean", seed=1, bit_depth=16),
-    ):
-        cap, _ = simulate_capture(cfg)
-        proj = cap.calibration.projector
-        dec = decode_camera(cap.images[0], cap.patterns, (proj.width, proj.height))
-        if cfg.bit_depth == 16:
-            assert cap.images[0].dtype == np.uint16
+    keep = [i for i, p in enumerate(cap8.patterns) if not p.inverse]
+    no_inv = (cap8.images[0][keep], tuple(cap8.patterns[i] for i in keep))
+    cfg16 = SimulateConfig(workpiece="straight", profile="test", noise="clean", seed=1, bit_depth=16)
+    for images, patterns, bits in (no_inv + (8,), _render_cam0(cap8, caster, cfg16) + (16,)):
+        dec = decode_camera(images, patterns, (456, 570))
+        if bits == 16:
+            assert images.dtype == np.uint16
             # thresholds scale with the bit depth: same shadow as the 8-bit set
             shadow = (dec.primary == INVALID_REASONS.index("shadow")).mean()
             assert abs(shadow - shadow8) < 0.001
         else:
-            assert len(cap.patterns) == 2 + 9 + 10
+            assert len(patterns) == 2 + 9 + 10
         _check_exact(dec, truths[0], max_rms_px=0.04)
 
 
@@ -142,8 +177,8 @@ def test_ray_ray_midpoint_known_intersections(rng):
     assert np.abs(mid - P).max() < 1e-6 and np.abs(gap - g).max() < 1e-6
 
 
-def test_camera_projector_triangulation_exact(clean_straight, rng):
-    cal = clean_straight[0].calibration
+def test_camera_projector_triangulation_exact(clean, rng):
+    cal = clean[0].calibration
     cam = cal.cam0
     proj = PinholeModel("projector", 456, 570, cal.projector.K, [0.05, -0.02, 0.001, 0.0005, 0.0], cal.projector.T_base_dev)
     P = np.concatenate([rng.uniform(-60, 60, (500, 2)), rng.uniform(0, 30, (500, 1))], axis=1)
@@ -163,9 +198,80 @@ def test_camera_projector_triangulation_exact(clean_straight, rng):
     assert np.abs(lut[idx] - exact).max() * cam.K[0, 0] < 2e-3  # px
 
 
-def _mesh_distance(caster, pts):
-    scene = o3d.t.geometry.RaycastingScene()
-    scene.add_triangles(o3d.core.Tensor(caster.vertices.astype(np.float32)), o3d.core.Tensor(caster.faces.astype(np.uint32)))
+def _decode_from_truth(truth, proj_size):
+    """A :class:`CameraDecode` carrying the true projector coordinates (float32, as the decoder stores them)."""
+    valid = truth.lit & (truth.cos_incidence > 0.05)
+    H, W = valid.shape
+    px = np.where(valid, truth.proj_xy[..., 0], np.nan).astype(np.float32)
+    py = np.where(valid, truth.proj_xy[..., 1], np.nan).astype(np.float32)
+    reasons = np.where(valid, 0, 1).astype(np.uint8)
+    return CameraDecode(
+        proj_x=px, proj_y=py, valid=valid, reasons=reasons, primary=np.where(valid, -1, 0).astype(np.int8),
+        code_x=np.where(valid, np.rint(np.nan_to_num(px)), -1).astype(np.int16),
+        code_y=np.where(valid, np.rint(np.nan_to_num(py)), -1).astype(np.int16),
+        refined=np.where(valid, 3, 0).astype(np.uint8), white_raw=np.full((H, W), 200, np.uint8),
+        contrast_raw=np.full((H, W), 180, np.uint8), full_scale=255, proj_size=proj_size,
+    )
+
+
+def _run(cam, projector, dec, **kw):
+    n = triangulate_camera(cam, projector, dec, **kw)[0]
+    buf = CloudBuffers.allocate(n)
+    assert triangulate_camera(cam, projector, dec, out=buf, **kw)[0] == n
+    return buf
+
+
+def test_compiled_triangulation_matches_float64_reference(clean):
+    """The per-pixel kernels give the numpy float64 geometry to 1e-6 mm, with and without projector distortion."""
+    cap, _, _, truths = clean
+    cal = cap.calibration
+    cam = cal.cam0
+    full = decode_camera(cap.images[0], cap.patterns, (456, 570))
+    distorted = PinholeModel("projector", 456, 570, cal.projector.K, [0.05, -0.02, 0.001, 0.0005, 0.0],
+                             cal.projector.T_base_dev)
+    # a random fifth of the decoded pixels keeps the float64 reference quick
+    pix_all = np.sort(np.random.default_rng(7).choice(np.flatnonzero(full.valid), full.valid.sum() // 5, replace=False))
+    reasons = np.full(full.reasons.size, REASON_BIT["shadow"], np.uint8)
+    reasons[pix_all] = 0
+    dec = replace(full, reasons=reasons.reshape(full.reasons.shape))
+    xy_n = normalized_lut(cam).reshape(-1, 2)[pix_all].astype(np.float64)
+    pxy = np.stack([dec.proj_x.reshape(-1)[pix_all], dec.proj_y.reshape(-1)[pix_all]], axis=1).astype(np.float64)
+    for projector in (cal.projector, distorted):
+        for mode in ("plane", "ray"):
+            buf = _run(cam, projector, dec, mode=mode, max_ray_gap_mm=0.5, cam_id=0)
+            ref_c, gap, _ = triangulate_projector_pixels(cam, projector, xy_n, pxy, mode=mode)
+            keep = np.isfinite(ref_c[:, 2]) & (ref_c[:, 2] > 0) & (gap <= 0.5)
+            if projector is cal.projector:
+                assert keep.mean() > 0.99, mode
+            assert np.array_equal(buf.pixel_index, pix_all[keep]), (projector.has_distortion, mode)
+            ref = to_base(cam, ref_c[keep])
+            assert np.abs(buf.points - ref).max() < 1e-6, (projector.has_distortion, mode)
+            assert (buf.cam_id == 0).all() and (buf.quality >= 0).all() and (buf.quality <= 1).all()
+
+
+def test_triangulation_of_true_codes(clean):
+    """True projector coordinates in: the true surface out, camera-projector and camera-camera."""
+    cap, _, _, truths = clean
+    cal = cap.calibration
+    decs = [_decode_from_truth(t, (456, 570)) for t in truths]
+    flat = _flat(truths[0], np.asarray(cap.truth.plate_normal_base, dtype=np.float64))
+    true_pts = truths[0].points_base.reshape(-1, 3)
+    buf = _run(cal.cam0, cal.projector, decs[0], max_ray_gap_mm=0.5)
+    assert len(buf.points) > 0.999 * decs[0].valid.sum()
+    err = np.linalg.norm(buf.points - true_pts[buf.pixel_index], axis=1)
+    assert err.max() < 2e-3  # mm: the ray table is interpolated (about 3e-4 px)
+    partner = StereoPartner.of(cal.cam0, cal.cam1, stereo_table(cal.cam1, decs[1]))
+    for method in ("stereo", "both"):
+        buf = _run(cal.cam0, cal.projector, decs[0], method=method, partner=partner, alpha=0.0)
+        err = np.linalg.norm(buf.points - true_pts[buf.pixel_index], axis=1)
+        on_flat = flat[buf.pixel_index]
+        assert on_flat.sum() > 0.5 * flat.sum(), method
+        assert np.sqrt(np.mean(err[on_flat] ** 2)) < 2e-3, method
+        # the table is interpolated: one-pixel lines along the part's edges are off by up to about 1 mm
+        assert np.mean(err > 0.01) < 0.03 and np.mean(err > 0.5) < 1e-3, method
+
+
+def _mesh_distance(scene, pts):
     return scene.compute_distance(o3d.core.Tensor(pts.astype(np.float32))).numpy()
 
 
@@ -179,11 +285,11 @@ def _flat(truth, normal, erode=4):
 
 
 @pytest.mark.parametrize("method", ["both", "projector", "stereo"])
-def test_cloud_accuracy_vs_truth_mesh(shop_straight, method):
+def test_cloud_accuracy_vs_truth_mesh(shop, distance_scene, method):
     """Shop noise, test profile (projector pixels twice the reference's size)."""
-    cap, wp, caster, truths = shop_straight
+    cap, wp, caster, truths = shop
     cloud = decode_capture(cap, method=method)
-    d = _mesh_distance(caster, cloud.points_base)
+    d = _mesh_distance(distance_scene, cloud.points_base)
     flat_d = np.concatenate(
         [d[cloud.cam_id == ci][_flat(truths[ci], wp.plate_normal_base)[cloud.pixel_index[cloud.cam_id == ci]]]
          for ci in (0, 1)]
@@ -207,14 +313,14 @@ def test_cloud_accuracy_vs_truth_mesh(shop_straight, method):
     assert set(cloud.stats["cameras"]["cam0"]["reasons"]) == set(INVALID_REASONS)
 
 
-def test_phase_shift_subpixel(clean_straight):
-    _, _, _, truths = clean_straight
-    cap, _ = simulate_capture(
-        SimulateConfig(workpiece="straight", profile="test", noise="shop", seed=1, phase_steps=4)
+def test_phase_shift_subpixel(clean):
+    cap8, _, caster, truths = clean
+    images, patterns = _render_cam0(
+        cap8, caster, SimulateConfig(workpiece="straight", profile="test", noise="shop", seed=1, phase_steps=4)
     )
     m = truths[0].lit & (truths[0].cos_incidence > 0.05)
     for kw in ({}, {"phase_weight": 1.0}):
-        dec = decode_camera(cap.images[0], cap.patterns, (456, 570), **kw)
+        dec = decode_camera(images, patterns, (456, 570), **kw)
         mm = m & dec.valid
         assert mm.sum() > 0.98 * m.sum()
         e = dec.proj_x[mm] - truths[0].proj_xy[..., 0][mm]
@@ -228,11 +334,11 @@ def test_phase_shift_subpixel(clean_straight):
     assert abs(estimate_phase_gamma(samples, 4) - 2.2) < 0.02
 
 
-def test_robust_mode_on_harsh():
-    cap, wp = simulate_capture(SimulateConfig(workpiece="straight", profile="test", noise="harsh", seed=1))
-    caster = scene_caster_for(wp)
+def test_robust_mode_on_harsh(clean, distance_scene):
+    cap, _ = simulate_capture(SimulateConfig(workpiece="straight", profile="test", noise="harsh", seed=1))
+    _same_geometry(cap, clean[0])
     cloud = decode_capture(cap, robust=True)
-    d = _mesh_distance(caster, cloud.points_base)
+    d = _mesh_distance(distance_scene, cloud.points_base)
     assert len(cloud) > 400000
     assert np.mean(d > 1.0) <= 0.005
 
