@@ -386,15 +386,18 @@ def test_cli_run_batch_and_errors(truths, tmp_path, monkeypatch):
     # decoding is the decoder's business (tested in test_decode.py); here the cloud comes from the truth
     monkeypatch.setattr(pipeline, "decode_cloud",
                         lambda cap, cfg: synthetic_cloud(wp, np.random.default_rng(0), truths=tr).cloud)
-    res = CliRunner().invoke(app, ["run", str(empty), str(good), "--out", str(tmp_path / "R")])
+    cfg_file = tmp_path / "coarse_only.json"  # the fine stage has its own tests
+    cfg_file.write_text(PipelineConfig().updated("refine", enabled=False).to_json())
+    common = ["--config", str(cfg_file)]
+    res = CliRunner().invoke(app, ["run", str(empty), str(good), "--out", str(tmp_path / "R"), *common])
     assert res.exit_code != 0
     assert "not_a_set" in res.output
     assert (tmp_path / "R" / "curved_set" / "report.json").is_file()
     rep = json.loads((tmp_path / "R" / "curved_set" / "report.json").read_text())
     assert max(rep["accuracy"]["coarse"]["rmse_mm"]) < 0.3
     # a single good set: exit 0, results in --out itself; re-running skips complete results
-    res = CliRunner().invoke(app, ["run", str(good), "--out", str(tmp_path / "one")])
+    res = CliRunner().invoke(app, ["run", str(good), "--out", str(tmp_path / "one"), *common])
     assert res.exit_code == 0, res.output
     assert (tmp_path / "one" / "coarse_path.csv").is_file()
-    res = CliRunner().invoke(app, ["run", str(good), "--out", str(tmp_path / "one")])
+    res = CliRunner().invoke(app, ["run", str(good), "--out", str(tmp_path / "one"), *common])
     assert res.exit_code == 0 and "skipped" in res.output
