@@ -457,7 +457,7 @@ def triangulate(
     The stereo match reads the other camera's table bilinearly, unless two
     neighbouring corners differ by more than ``max_jump`` (normalised units).
     With ``write`` the points are written from index ``out0`` on: base-frame
-    points (``Rb``, ``tb``), pixel index, grey colour, quality, camera id.
+    points (``Rb``, ``tb``), pixel index, grey level (``col``, (N,)), quality, camera id.
 
     Row by row: the geometry of every pixel of the row in branch-free loops
     over row buffers (NaN where a pixel has no code, vectorised by the
@@ -642,9 +642,7 @@ def triangulate(
                 pts[k, 2] = b20 * X + b21 * Y + b22 * Z + tb2
                 pix[k] = i
                 g = min(max(np.float32(white[i] * inv_full), f0), f1)
-                col[k, 0] = g
-                col[k, 1] = g
-                col[k, 2] = g
+                col[k] = g
                 qc = min(max(contrast[i] * inv_full / q_contrast, 0.0), 1.0)
                 qg = min(max(1.0 - gap / max_gap, 0.0), 1.0)
                 qs = 1.0 if refined[i] & 1 else 0.5

@@ -31,9 +31,10 @@ Steps (seed 000 section 2.2, eq. 2-5; seed 002's rig):
 * **Hand-eye** - :func:`calibrate_hand_eye`: ``cv2.calibrateHandEye`` (eye in
   hand: flange poses ``T_base_flange_i`` and board poses ``T_cam_board_i`` give
   ``T_flange_cam``; Tsai, Park, Horaud, Andreff, Daniilidis compared), then
-  :func:`refine_hand_eye`: a joint least-squares fit of ``T_flange_cam`` and the
-  fixed board pose ``T_base_board`` to all corner observations (reprojection
-  error). :func:`check_hand_eye_motions` rejects degenerate robot motions.
+  :func:`refine_hand_eye`: a bundle adjustment of ``T_flange_cam``, the fixed
+  board pose ``T_base_board`` and per-view robot pose errors (with a prior of
+  the robot's repeatability) to all corner observations.
+  :func:`check_hand_eye_motions` rejects degenerate robot motions.
 """
 
 from __future__ import annotations
@@ -917,6 +918,8 @@ class HandEyeResult:
         axxb_rot_deg, axxb_trans_mm: RMS of ``A X - X B`` over consecutive pose pairs.
         reprojection_rms_px: RMS reprojection of all corners through the chain
             (``refined`` only; NaN otherwise).
+        robot_correction_rms: ``(mm, deg)`` RMS per axis of the robot-pose
+            corrections the refinement fitted (``refined`` only).
     """
 
     method: str
@@ -927,6 +930,7 @@ class HandEyeResult:
     axxb_rot_deg: float
     axxb_trans_mm: float
     reprojection_rms_px: float = float("nan")
+    robot_correction_rms: tuple[float, float] | None = None
 
 
 def _hand_eye_residuals(
@@ -1015,57 +1019,98 @@ def refine_hand_eye(
     T_base_flange: Sequence[np.ndarray],
     observations: Sequence[dict],
     object_points: np.ndarray,
+    *,
+    pixel_sigma_px: float = 0.05,
+    robot_sigma_mm: float = 0.02,
+    robot_sigma_deg: float = 0.01,
 ) -> HandEyeResult:
-    """Joint least-squares refinement of ``T_flange_cam`` and ``T_base_board``.
+    """Bundle adjustment of ``T_flange_cam``, ``T_base_board`` and the robot's pose errors.
 
-    Minimises the reprojection error of every detected corner through the
-    chain ``T_dev_board_i = T_dev_cam inv(X) inv(T_base_flange_i) T_base_board``
-    (Levenberg-Marquardt style, ``scipy.optimize.least_squares`` with a soft-L1
-    loss at 1 px), so the board poses are not fixed to noisy per-view PnP.
+    Minimises, in units of their standard deviations, the reprojection error of
+    every detected corner through the chain
+    ``T_dev_board_i = T_dev_cam inv(X) inv(T_base_flange_i E_i) T_base_board``
+    and the size of a per-view flange-pose correction ``E_i`` (rotation vector
+    and translation in the flange frame, prior ``robot_sigma_deg`` /
+    ``robot_sigma_mm`` per axis). Without the corrections the fit would force
+    every robot error into ``X`` (a 0.01 degree robot error is 0.1 mm at the
+    board); with ``robot_sigma_* = 0`` the robot poses are taken as exact.
+    ``scipy.optimize.least_squares`` (trust region, sparse Jacobian).
 
     Args:
         initial: A closed-form estimate (e.g. the best of :func:`calibrate_hand_eye`).
         T_base_flange: Per view (4, 4) flange poses.
-        observations: Per view a list of devices, as a dict ``{dev: (points
-            (N, 2), K, dist, T_dev_cam)}`` where ``T_dev_cam`` maps the hand-eye
-            camera's frame to the device (identity for that camera itself).
+        observations: Per view a dict ``{dev: (points (N, 2), K, dist, T_dev_cam)}``
+            where ``T_dev_cam`` maps the hand-eye camera's frame to the device
+            (identity for that camera itself).
         object_points: (N, 3) board corners.
+        pixel_sigma_px: 1-sigma corner noise, px (e.g. the calibration's RMS).
+        robot_sigma_mm, robot_sigma_deg: 1-sigma robot pose error per axis.
 
     Returns:
-        A :class:`HandEyeResult` with ``method="refined"`` and its reprojection RMS.
+        A :class:`HandEyeResult` with ``method="refined"``, its reprojection RMS
+        and, in ``robot_correction_rms``, the RMS of the fitted corrections
+        ``(mm, deg)`` per axis.
     """
+    from scipy.sparse import lil_matrix
+
     F = [check_transform(T, name="T_base_flange") for T in T_base_flange]
     obj = check_points(object_points, name="object points")
-    Finv = [inv_T(T) for T in F]
-    x0 = np.concatenate([_T_to_x(initial.T_flange_cam), _T_to_x(initial.T_base_board)])
+    n = len(F)
+    free = robot_sigma_mm > 0 and robot_sigma_deg > 0
+    sig_px = max(float(pixel_sigma_px), 1e-3)
+    x0 = np.concatenate([_T_to_x(initial.T_flange_cam), _T_to_x(initial.T_base_board)]
+                        + ([np.zeros(6 * n)] if free else []))
+    sizes = [sum(2 * len(p) for p, *_ in obs.values()) for obs in observations]
+
+    def corr(x: np.ndarray, i: int) -> np.ndarray:
+        return _x_to_T(x[12 + 6 * i: 18 + 6 * i]) if free else np.eye(4)
 
     def resid(x: np.ndarray) -> np.ndarray:
-        X = _x_to_T(x[:6])
-        B = _x_to_T(x[6:])
-        Xi = inv_T(X)
+        Xi = inv_T(_x_to_T(x[:6]))
+        B = _x_to_T(x[6:12])
         out = []
-        for Fi, obs in zip(Finv, observations, strict=True):
-            T_cam_board = Xi @ Fi @ B
+        for i, obs in enumerate(observations):
+            T_cam_board = Xi @ inv_T(F[i] @ corr(x, i)) @ B
             for pts, K, dist, T_dev_cam in obs.values():
                 T = T_dev_cam @ T_cam_board
-                rv = cv2.Rodrigues(T[:3, :3])[0]
-                proj, _ = cv2.projectPoints(obj, rv, T[:3, 3], K, dist)
-                out.append((proj.reshape(-1, 2) - pts).ravel())
+                proj, _ = cv2.projectPoints(obj, cv2.Rodrigues(T[:3, :3])[0], T[:3, 3], K, dist)
+                out.append((proj.reshape(-1, 2) - pts).ravel() / sig_px)
+        if free:
+            e = x[12:].reshape(n, 6)
+            out.append((e[:, :3] / np.radians(robot_sigma_deg)).ravel())
+            out.append((e[:, 3:] / robot_sigma_mm).ravel())
         return np.concatenate(out)
 
-    sol = least_squares(resid, x0, method="trf", loss="soft_l1", f_scale=1.0, x_scale="jac", xtol=1e-12, ftol=1e-12)
+    m = sum(sizes) + (6 * n if free else 0)
+    sparsity = lil_matrix((m, len(x0)), dtype=np.int8)
+    row = 0
+    for i, k in enumerate(sizes):
+        sparsity[row: row + k, :12] = 1
+        if free:
+            sparsity[row: row + k, 12 + 6 * i: 18 + 6 * i] = 1
+        row += k
+    if free:
+        for i in range(n):
+            for j in range(3):
+                sparsity[row + 3 * i + j, 12 + 6 * i + j] = 1
+                sparsity[row + 3 * n + 3 * i + j, 15 + 6 * i + j] = 1
+    sol = least_squares(resid, x0, method="trf", jac_sparsity=sparsity, x_scale="jac", xtol=1e-12, ftol=1e-12)
     X = _x_to_T(sol.x[:6])
-    r = resid(sol.x)
+    r = resid(sol.x)[: sum(sizes)] * sig_px
     rms = float(np.sqrt(np.mean(r**2)) * np.sqrt(2.0))
     # board residuals like the closed-form methods (using per-view PnP of the first device)
     C = []
     for obs in observations:
-        first = next(iter(obs.values()))
-        pts, K, dist, T_dev_cam = first
+        pts, K, dist, T_dev_cam = next(iter(obs.values()))
         _, rv, tv = cv2.solvePnP(obj, pts, K, dist)
         C.append(inv_T(T_dev_cam) @ rt_to_T(rv, tv))
-    Tm, brms, brot, er, et = _hand_eye_residuals(X, F, C, obj)
-    return HandEyeResult("refined", X, _x_to_T(sol.x[6:]), brms, brot, er, et, reprojection_rms_px=rms)
+    _, brms, brot, er, et = _hand_eye_residuals(X, F, C, obj)
+    corr_rms = None
+    if free:
+        e = sol.x[12:].reshape(n, 6)
+        corr_rms = (float(np.sqrt(np.mean(e[:, 3:] ** 2))), float(np.degrees(np.sqrt(np.mean(e[:, :3] ** 2)))))
+    return HandEyeResult("refined", X, _x_to_T(sol.x[6:12]), brms, brot, er, et, reprojection_rms_px=rms,
+                         robot_correction_rms=corr_rms)
 
 
 def board_pose(obj: np.ndarray, img: np.ndarray, K: np.ndarray, dist: np.ndarray) -> np.ndarray:

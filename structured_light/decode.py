@@ -658,7 +658,8 @@ def decode_capture(
 
     Returns:
         The :class:`DecodedCloud`: cam0 points first, then cam1, each in pixel
-        order; ``stats`` holds per-camera valid fractions and primary-reason
+        order; ``colors`` is a read-only (N, 3) view of one grey channel (index
+        or copy it to change it); ``stats`` holds per-camera valid fractions and primary-reason
         fractions (``reasons``), point counts and timings.
 
     Raises:
@@ -805,7 +806,7 @@ def decode_capture(
     )
     return DecodedCloud(
         points_base=buf.points,
-        colors=buf.colors,
+        colors=buf.colors,  # read-only (N, 3) view of the grey level
         cam_id=buf.cam_id,
         pixel_index=buf.pixel_index,
         quality=buf.quality,

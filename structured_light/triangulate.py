@@ -340,23 +340,28 @@ class CloudBuffers:
     Attributes:
         points: (N, 3) float64 base-frame points, mm.
         pixel_index: (N,) int64 flat pixel index ``v * W + u``.
-        colors: (N, 3) float32 grey in [0, 1].
+        grey: (N,) float32 white-frame grey level in [0, 1] (the cloud's colour).
         quality: (N,) float32 in [0, 1].
         cam_id: (N,) int8 camera index.
     """
 
     points: np.ndarray
     pixel_index: np.ndarray
-    colors: np.ndarray
+    grey: np.ndarray
     quality: np.ndarray
     cam_id: np.ndarray
+
+    @property
+    def colors(self) -> np.ndarray:
+        """(N, 3) float32 read-only view repeating the grey level in the three channels."""
+        return np.broadcast_to(self.grey[:, None], (len(self.grey), 3))
 
     @staticmethod
     def allocate(n: int) -> CloudBuffers:
         return CloudBuffers(
             points=np.empty((n, 3), np.float64),
             pixel_index=np.empty(n, np.int64),
-            colors=np.empty((n, 3), np.float32),
+            grey=np.empty(n, np.float32),
             quality=np.empty(n, np.float32),
             cam_id=np.empty(n, np.int8),
         )
@@ -435,7 +440,7 @@ def triangulate_camera(
         dec.white_raw.reshape(-1), dec.contrast_raw.reshape(-1), dec.refined.reshape(-1),
         1.0 / dec.full_scale, float(contrast_full_quality),
         write and len(out.points) > 0, int(offset),
-        out.points, out.pixel_index, out.colors, out.quality, out.cam_id, np.int8(cam_id),
+        out.points, out.pixel_index, out.grey, out.quality, out.cam_id, np.int8(cam_id),
     )
     if write and offset + n > len(out.points):
         raise ValueError(f"output arrays hold {len(out.points)} points, {offset + n} needed")
