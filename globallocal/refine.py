@@ -146,12 +146,18 @@ def refine_path(
     run(plan, 0)
     if not meas:
         raise ValueError("the laser scanner delivered no frames")
-    # seam ends: where the stripe's mass fraction across the part's end falls to 1/2
+    fcfg = FusionConfig(min_confidence=cfg.min_confidence, outlier_mm=cfg.outlier_mm, smoothing=cfg.smoothing,
+                        corner_angle_deg=cfg.corner_angle_deg)
+    # seam ends: where the stripe's mass fraction across the part's end falls to 1/2;
+    # an end-search frame counts as on the part only if its point continues the
+    # path of the regular frames (a spurious V beyond the end does not)
     ends: dict = {"start": None, "end": None}
     if cfg.end_search_mm > 0:
+        base_path = _regular_path(coarse, meas, kinds, fcfg)
         for side in ("start", "end"):
             for _round in range(3):
-                est = _end_estimate(meas, masses, kinds, side, sensor.sheet_sigma_mm, cfg.min_confidence)
+                agree = _agrees_with(base_path, meas, max(0.3, cfg.outlier_mm))
+                est = _end_estimate(meas, masses, kinds, side, sensor.sheet_sigma_mm, cfg.min_confidence, agree)
                 ends[side] = est
                 if est is None or not scanner.can_replan:
                     break
@@ -172,8 +178,6 @@ def refine_path(
     roots = np.array([m.root_base for m in meas])
     conf = np.array([m.confidence if m.joint == jt else 0.5 * m.confidence for m in meas])
     # first fusion pass for tangents, then the groove cross-sections along them
-    fcfg = FusionConfig(min_confidence=cfg.min_confidence, outlier_mm=cfg.outlier_mm, smoothing=cfg.smoothing,
-                        corner_angle_deg=cfg.corner_angle_deg)
     fine0, _ = fuse_seam_points(coarse, roots, conf, cfg=fcfg)
     s_range = (None, None)
     grooves = {k: np.full(len(meas), np.nan) for k in GROOVE_KEYS}
@@ -305,8 +309,37 @@ def _inconsistent_frames(s: np.ndarray, grooves: dict, usable: np.ndarray, joint
     return out
 
 
+def _regular_path(coarse: SeamPath, meas: list[FrameMeasurement], kinds: list[int],
+                  fcfg: FusionConfig) -> SeamPath | None:
+    """The path fused from the regular stations only (None if too few)."""
+    roots = np.array([m.root_base for m in meas])
+    conf = np.array([m.confidence if k == 0 else 0.0 for m, k in zip(meas, kinds, strict=True)])
+    try:
+        return fuse_seam_points(coarse, roots, conf, cfg=fcfg)[0]
+    except ValueError:
+        return None
+
+
+def _agrees_with(path: SeamPath | None, meas: list[FrameMeasurement], tol_mm: float) -> np.ndarray:
+    """(N,) bool: the frame's point lies within ``tol_mm`` of ``path`` extended 5 mm past its ends."""
+    ok = np.array([m.ok for m in meas])
+    if path is None:
+        return ok
+    P = path.points_base
+    d0 = (P[1] - P[0]) / max(np.linalg.norm(P[1] - P[0]), 1e-12)
+    d1 = (P[-1] - P[-2]) / max(np.linalg.norm(P[-1] - P[-2]), 1e-12)
+    ext = np.vstack([P[0] - 5.0 * d0, P, P[-1] + 5.0 * d1])
+    out = np.zeros(len(meas), bool)
+    idx = np.flatnonzero(ok)
+    if len(idx):
+        _, c = project_to_polyline(np.array([meas[i].root_base for i in idx]), ext)
+        d = np.linalg.norm(np.array([meas[i].root_base for i in idx]) - c, axis=1)
+        out[idx] = d <= tol_mm
+    return out
+
+
 def _end_estimate(meas: list[FrameMeasurement], masses: list[float], kinds: list[int], side: str,
-                  sigma_mm: float, min_conf: float) -> dict | None:
+                  sigma_mm: float, min_conf: float, agree: np.ndarray | None = None) -> dict | None:
     """Seam end from the stripe mass fraction ``f`` of frames around one end.
 
     With a Gaussian sheet of 1-sigma ``sigma_mm`` straddling the part's end face,
@@ -340,7 +373,7 @@ def _end_estimate(meas: list[FrameMeasurement], masses: list[float], kinds: list
     if side == "start":
         order = order[::-1]
     seq_s, seq_f = s[order], f[order]
-    conf_ok = np.array([meas[i].confidence >= 0.3 for i in order])
+    conf_ok = np.array([meas[i].confidence >= 0.3 and (agree is None or bool(agree[i])) for i in order])
     on = (seq_f >= 0.5) & conf_ok
     # walk outward: up to two failed frames in a row (spatter, a lost stripe) do not
     # end the seam, a third does; the end lies after the last frame still on the part

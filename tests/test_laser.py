@@ -307,7 +307,7 @@ def test_welding_noise_no_wrong_point_survives(sensor):
     coarse = coarse_from_truth(wp.seam_base, wp.joint_normal_base, sigma_mm=0.3, seed=6)
     scanner = SimulatedLaserScanner(sensor, wp.part_mesh.vertices, wp.part_mesh.faces, table_top_z_mm=0.0,
                                     seed=8, welding=WeldingNoise())
-    fine, stats = refine_path(coarse, scanner, joint="butt")
+    fine, stats = refine_path(coarse, scanner, cfg_section=RefineConfig(step_mm=3.0), joint="butt")
     used = [p for p in stats["per_frame"] if p["accepted"]]
     err = np.linalg.norm(polyline_errors(np.array([p["root_base"] for p in used]), wp.seam_base), axis=1)
     assert err.max() < 0.3  # no frame's wrong feature point in the path
