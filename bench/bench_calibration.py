@@ -155,6 +155,8 @@ def main(argv: list[str] | None = None) -> int:
         base = args.sets
         base.mkdir(parents=True, exist_ok=True)
     name = f"{args.profile}_{args.noise}_s{args.seed}_v{args.views}c{args.coded}l{args.laser_views}"
+    if args.robot_noise_mm or args.robot_noise_deg:
+        name += f"_robot{args.robot_noise_mm:g}mm{args.robot_noise_deg:g}deg"
     set_dir = base / name
     out = base / f"{name}-calibration"
     times = {}

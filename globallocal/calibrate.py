@@ -82,7 +82,9 @@ class CalibrateOptions:
         window_px: Half-size of the projector corners' local-homography window,
             camera px; None = 40 % of the board square in the image.
         hand_eye_methods: ``cv2.calibrateHandEye`` methods to compare.
-        refine_hand_eye: Refine the best closed-form hand-eye by reprojection.
+        refine_hand_eye: Refine the best closed-form hand-eye by bundle adjustment.
+        robot_sigma_mm, robot_sigma_deg: The robot's pose repeatability (1 sigma
+            per axis) used by the refinement; 0 = the flange poses are exact.
     """
 
     distortion: str = "k1k2p"
@@ -94,6 +96,8 @@ class CalibrateOptions:
     window_px: int | None = None
     hand_eye_methods: tuple[str, ...] = tuple(HAND_EYE_METHODS)
     refine_hand_eye: bool = True
+    robot_sigma_mm: float = 0.02
+    robot_sigma_deg: float = 0.01
 
 
 # ------------------------------------------------------------ calibration file
@@ -461,6 +465,17 @@ class HandEyeSetResult:
     warnings: tuple[str, ...] = ()
 
 
+def _robot_warning(r, opts: CalibrateOptions) -> list[str]:  # noqa: ANN001 - HandEyeResult
+    c = r.robot_correction_rms
+    if c is None:
+        return []
+    if c[0] > 3 * opts.robot_sigma_mm or c[1] > 3 * opts.robot_sigma_deg:
+        return [f"hand-eye: the flange poses disagree with the board views by {c[0]:.3f} mm / {c[1]:.4f} deg RMS "
+                f"per axis, more than 3x the assumed robot repeatability ({opts.robot_sigma_mm:g} mm / "
+                f"{opts.robot_sigma_deg:g} deg): check the robot poses (TCP, units, order, time sync)"]
+    return []
+
+
 def calibrate_hand_eye_set(
     cset: CalibrationSet, cams: CamerasResult, opts: CalibrateOptions = CalibrateOptions()
 ) -> HandEyeSetResult:
@@ -490,8 +505,10 @@ def calibrate_hand_eye_set(
             if v.name in det.corners["cam1"]:
                 o["cam1"] = (det.corners["cam1"][v.name], K1, D1, T10)
             obs.append(o)
-        refined = refine_hand_eye(methods[0], F, obs, obj)
+        refined = refine_hand_eye(methods[0], F, obs, obj, pixel_sigma_px=max(cams.stereo.rms_px, 0.01),
+                                  robot_sigma_mm=opts.robot_sigma_mm, robot_sigma_deg=opts.robot_sigma_deg)
         best = refined
+        warns += _robot_warning(refined, opts)
     T_base_cam0 = cset.T_base_flange_scan @ best.T_flange_cam if cset.T_base_flange_scan is not None else None
     if T_base_cam0 is None:
         warns.append("the set has no T_base_flange_scan (robot pose of the global scan): T_base_cam0 not updated")
@@ -563,6 +580,7 @@ def _he_dict(r) -> dict:  # noqa: ANN001
         "T_flange_cam0": r.T_flange_cam, "board_rms_mm": r.board_rms_mm, "board_rot_rms_deg": r.board_rot_rms_deg,
         "axxb_rot_deg": r.axxb_rot_deg, "axxb_trans_mm": r.axxb_trans_mm,
         "reprojection_rms_px": None if not np.isfinite(r.reprojection_rms_px) else r.reprojection_rms_px,
+        "robot_correction_rms_mm_deg": r.robot_correction_rms,
     }
 
 
@@ -795,14 +813,17 @@ def run_hand_eye(
     summary = {r.method: {"board_rms_mm": r.board_rms_mm, "board_rot_rms_deg": r.board_rot_rms_deg,
                           "axxb_trans_mm": r.axxb_trans_mm, "axxb_rot_deg": r.axxb_rot_deg,
                           **({"reprojection_rms_px": r.reprojection_rms_px} if np.isfinite(r.reprojection_rms_px)
-                             else {})} for r in all_r}
+                             else {}),
+                          **({"robot_correction_rms_mm": r.robot_correction_rms[0],
+                              "robot_correction_rms_deg": r.robot_correction_rms[1]}
+                             if r.robot_correction_rms else {})} for r in all_r}
     summary["result"] = {"method": res.best.method, "views": len(res.views),
                          "|t_flange_cam0|_mm": float(np.linalg.norm(res.best.T_flange_cam[:3, 3]))}
     report = {
         "step": "hand-eye", "set": str(cset.folder), "fingerprint": fingerprint(cset), "options": opts.__dict__,
         "method": "eye in hand: cv2.calibrateHandEye (Tsai, Park, Horaud, Andreff, Daniilidis) on the flange "
-                  "poses and per-view PnP board poses, then a joint reprojection refinement of T_flange_cam0 "
-                  "and T_base_board over both cameras",
+                  "poses and per-view PnP board poses, then a bundle adjustment of T_flange_cam0, T_base_board "
+                  "and per-view robot pose errors (prior: robot_sigma_mm / robot_sigma_deg) over both cameras",
         "summary": summary, "warnings": list(res.warnings), "dropped": [],
         "methods": {r.method: _he_dict(r) for r in all_r}, "T_base_cam0": res.T_base_cam0,
         "figures": ["hand_eye.png"],
@@ -942,8 +963,10 @@ def calibrate_laser_set(
         T_fc = he[0].T_flange_cam
         if opts.refine_hand_eye:
             refined = refine_hand_eye(he[0], F, [{"laser_cam": (corners[v.name], cam.K, cam.dist, np.eye(4))}
-                                                 for v in he_views], obj)
+                                                 for v in he_views], obj, pixel_sigma_px=max(cam.rms_px, 0.01),
+                                      robot_sigma_mm=opts.robot_sigma_mm, robot_sigma_deg=opts.robot_sigma_deg)
             T_fc = refined.T_flange_cam
+            warns += [f"laser {w}" for w in _robot_warning(refined, opts)]
     else:
         warns.append("laser: fewer than 3 views with flange poses: T_flange_cam not calibrated (identity written)")
     w, h = cset.laser_image_size

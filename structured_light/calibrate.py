@@ -31,9 +31,10 @@ Steps (seed 000 section 2.2, eq. 2-5; seed 002's rig):
 * **Hand-eye** - :func:`calibrate_hand_eye`: ``cv2.calibrateHandEye`` (eye in
   hand: flange poses ``T_base_flange_i`` and board poses ``T_cam_board_i`` give
   ``T_flange_cam``; Tsai, Park, Horaud, Andreff, Daniilidis compared), then
-  :func:`refine_hand_eye`: a bundle adjustment of ``T_flange_cam``, the fixed
-  board pose ``T_base_board`` and per-view robot pose errors (with a prior of
-  the robot's repeatability) to all corner observations.
+  :func:`refine_hand_eye`: a maximum-likelihood fit of ``T_flange_cam`` and
+  the fixed board pose ``T_base_board`` that weighs each view by its image
+  uncertainty (board pose from all cameras of the view) and the robot's
+  repeatability.
   :func:`check_hand_eye_motions` rejects degenerate robot motions.
 """
 
@@ -46,6 +47,7 @@ from dataclasses import dataclass, field, replace
 import cv2
 import numpy as np
 from scipy.optimize import least_squares
+from scipy.optimize._numdiff import approx_derivative
 from scipy.spatial.transform import Rotation
 
 from structured_light.calib_target import Checkerboard
@@ -1014,6 +1016,47 @@ def _T_to_x(T: np.ndarray) -> np.ndarray:
     return np.concatenate([Rotation.from_matrix(T[:3, :3]).as_rotvec(), T[:3, 3]])
 
 
+def _log6(T: np.ndarray) -> np.ndarray:
+    """``[rotation vector, translation]`` of a (4, 4) transform (rad, mm)."""
+    return np.concatenate([Rotation.from_matrix(T[:3, :3]).as_rotvec(), T[:3, 3]])
+
+
+def _exp6(x: np.ndarray) -> np.ndarray:
+    return rt_to_T(Rotation.from_rotvec(x[:3]).as_matrix(), x[3:6])
+
+
+def rig_board_pose(obs: dict, object_points: np.ndarray, T_init: np.ndarray) -> tuple[np.ndarray, np.ndarray, float]:
+    """Board pose in the hand-eye camera's frame from every device of one view, and its information.
+
+    Args:
+        obs: ``{dev: (points (N, 2), K, dist, T_dev_cam)}``.
+        object_points: (N, 3) board corners.
+        T_init: (4, 4) initial ``T_cam_board``.
+
+    Returns:
+        ``(T_cam_board, JtJ, rms_px)``: the pose minimising the reprojection error
+        of all devices, the (6, 6) Gauss-Newton information ``J^T J`` of a
+        left perturbation ``exp(d) T_cam_board`` (``d`` = rotation vector, mm),
+        and the RMS error, px.
+    """
+    obj = np.asarray(object_points, dtype=np.float64)
+
+    def resid(d: np.ndarray) -> np.ndarray:
+        T = _exp6(d) @ T_init
+        out = []
+        for pts, K, dist, T_dev_cam in obs.values():
+            Td = T_dev_cam @ T
+            proj, _ = cv2.projectPoints(obj, cv2.Rodrigues(Td[:3, :3])[0], Td[:3, 3], K, dist)
+            out.append((proj.reshape(-1, 2) - pts).ravel())
+        return np.concatenate(out)
+
+    sol = least_squares(resid, np.zeros(6), method="lm", xtol=1e-12, ftol=1e-12)
+    T = _exp6(sol.x) @ T_init
+    J = approx_derivative(resid, sol.x, method="3-point")
+    r = resid(sol.x)
+    return T, J.T @ J, float(np.sqrt(np.mean(r**2) * 2.0))
+
+
 def refine_hand_eye(
     initial: HandEyeResult,
     T_base_flange: Sequence[np.ndarray],
@@ -1024,17 +1067,19 @@ def refine_hand_eye(
     robot_sigma_mm: float = 0.02,
     robot_sigma_deg: float = 0.01,
 ) -> HandEyeResult:
-    """Bundle adjustment of ``T_flange_cam``, ``T_base_board`` and the robot's pose errors.
+    """Maximum-likelihood ``T_flange_cam`` and ``T_base_board`` from image and robot uncertainty.
 
-    Minimises, in units of their standard deviations, the reprojection error of
-    every detected corner through the chain
-    ``T_dev_board_i = T_dev_cam inv(X) inv(T_base_flange_i E_i) T_base_board``
-    and the size of a per-view flange-pose correction ``E_i`` (rotation vector
-    and translation in the flange frame, prior ``robot_sigma_deg`` /
-    ``robot_sigma_mm`` per axis). Without the corrections the fit would force
-    every robot error into ``X`` (a 0.01 degree robot error is 0.1 mm at the
-    board); with ``robot_sigma_* = 0`` the robot poses are taken as exact.
-    ``scipy.optimize.least_squares`` (trust region, sparse Jacobian).
+    Each view gives the board pose in the base frame twice over: the fixed
+    unknown ``T_base_board`` and the chain ``T_base_flange_i X T_cam_board_i``.
+    ``T_cam_board_i`` is fitted to the corners of every device of the view
+    (:func:`rig_board_pose`, information ``J^T J / pixel_sigma^2``); the robot's
+    pose error is a per-axis Gaussian in the flange frame (``robot_sigma_deg``,
+    ``robot_sigma_mm``; 0 = exact poses). Both are propagated to the 6-vector
+    residual ``log(inv(T_base_board) T_base_flange_i X T_cam_board_i)``, and
+    ``X``, ``T_base_board`` minimise the sum of the residuals' Mahalanobis norms
+    (``scipy.optimize.least_squares``; the covariances are evaluated at the
+    initial estimate and once more at the solution). Without the robot term,
+    a 0.01 degree robot error would be forced into ``X`` (0.1 mm at the board).
 
     Args:
         initial: A closed-form estimate (e.g. the best of :func:`calibrate_hand_eye`).
@@ -1047,69 +1092,64 @@ def refine_hand_eye(
         robot_sigma_mm, robot_sigma_deg: 1-sigma robot pose error per axis.
 
     Returns:
-        A :class:`HandEyeResult` with ``method="refined"``, its reprojection RMS
-        and, in ``robot_correction_rms``, the RMS of the fitted corrections
-        ``(mm, deg)`` per axis.
+        A :class:`HandEyeResult` with ``method="refined"``, the reprojection RMS
+        of the per-view poses and, in ``robot_correction_rms``, the RMS per axis
+        of the robot-pose corrections the fit implies ``(mm, deg)``.
     """
-    from scipy.sparse import lil_matrix
-
     F = [check_transform(T, name="T_base_flange") for T in T_base_flange]
     obj = check_points(object_points, name="object points")
-    n = len(F)
-    free = robot_sigma_mm > 0 and robot_sigma_deg > 0
+    X0, B0 = initial.T_flange_cam, initial.T_base_board
+    C, info, rms_v = [], [], []
+    for Fi, obs in zip(F, observations, strict=True):
+        T, JtJ, rv = rig_board_pose(obs, obj, inv_T(Fi @ X0) @ B0)
+        C.append(T)
+        info.append(JtJ)
+        rms_v.append(rv)
     sig_px = max(float(pixel_sigma_px), 1e-3)
-    x0 = np.concatenate([_T_to_x(initial.T_flange_cam), _T_to_x(initial.T_base_board)]
-                        + ([np.zeros(6 * n)] if free else []))
-    sizes = [sum(2 * len(p) for p, *_ in obs.values()) for obs in observations]
+    S_rob = np.diag([np.radians(robot_sigma_deg) ** 2] * 3 + [robot_sigma_mm**2] * 3)
 
-    def corr(x: np.ndarray, i: int) -> np.ndarray:
-        return _x_to_T(x[12 + 6 * i: 18 + 6 * i]) if free else np.eye(4)
+    def residual6(X: np.ndarray, B: np.ndarray, i: int, e: np.ndarray | None = None,
+                  d: np.ndarray | None = None) -> np.ndarray:
+        Fi = F[i] @ (_exp6(e) if e is not None else np.eye(4))
+        Ci = (_exp6(d) if d is not None else np.eye(4)) @ C[i]
+        return _log6(inv_T(B) @ Fi @ X @ Ci)
 
-    def resid(x: np.ndarray) -> np.ndarray:
-        Xi = inv_T(_x_to_T(x[:6]))
-        B = _x_to_T(x[6:12])
+    def whiteners(X: np.ndarray, B: np.ndarray) -> list[np.ndarray]:
         out = []
-        for i, obs in enumerate(observations):
-            T_cam_board = Xi @ inv_T(F[i] @ corr(x, i)) @ B
-            for pts, K, dist, T_dev_cam in obs.values():
-                T = T_dev_cam @ T_cam_board
-                proj, _ = cv2.projectPoints(obj, cv2.Rodrigues(T[:3, :3])[0], T[:3, 3], K, dist)
-                out.append((proj.reshape(-1, 2) - pts).ravel() / sig_px)
-        if free:
-            e = x[12:].reshape(n, 6)
-            out.append((e[:, :3] / np.radians(robot_sigma_deg)).ravel())
-            out.append((e[:, 3:] / robot_sigma_mm).ravel())
-        return np.concatenate(out)
+        for i in range(len(F)):
+            Jd = approx_derivative(lambda d, i=i: residual6(X, B, i, d=d), np.zeros(6), method="3-point")
+            S = Jd @ np.linalg.inv(info[i] / sig_px**2) @ Jd.T
+            if robot_sigma_mm > 0 or robot_sigma_deg > 0:
+                Je = approx_derivative(lambda e, i=i: residual6(X, B, i, e=e), np.zeros(6), method="3-point")
+                S = S + Je @ S_rob @ Je.T
+            out.append(np.linalg.cholesky(np.linalg.inv(0.5 * (S + S.T))))
+        return out
 
-    m = sum(sizes) + (6 * n if free else 0)
-    sparsity = lil_matrix((m, len(x0)), dtype=np.int8)
-    row = 0
-    for i, k in enumerate(sizes):
-        sparsity[row: row + k, :12] = 1
-        if free:
-            sparsity[row: row + k, 12 + 6 * i: 18 + 6 * i] = 1
-        row += k
-    if free:
-        for i in range(n):
-            for j in range(3):
-                sparsity[row + 3 * i + j, 12 + 6 * i + j] = 1
-                sparsity[row + 3 * n + 3 * i + j, 15 + 6 * i + j] = 1
-    sol = least_squares(resid, x0, method="trf", jac_sparsity=sparsity, x_scale="jac", xtol=1e-12, ftol=1e-12)
-    X = _x_to_T(sol.x[:6])
-    r = resid(sol.x)[: sum(sizes)] * sig_px
-    rms = float(np.sqrt(np.mean(r**2)) * np.sqrt(2.0))
-    # board residuals like the closed-form methods (using per-view PnP of the first device)
-    C = []
-    for obs in observations:
-        pts, K, dist, T_dev_cam = next(iter(obs.values()))
-        _, rv, tv = cv2.solvePnP(obj, pts, K, dist)
-        C.append(inv_T(T_dev_cam) @ rt_to_T(rv, tv))
-    _, brms, brot, er, et = _hand_eye_residuals(X, F, C, obj)
+    def solve(x0: np.ndarray, Ls: list[np.ndarray]) -> np.ndarray:
+        def resid(x: np.ndarray) -> np.ndarray:
+            X, B = _x_to_T(x[:6]), _x_to_T(x[6:])
+            return np.concatenate([Ls[i].T @ residual6(X, B, i) for i in range(len(F))])
+
+        return least_squares(resid, x0, method="lm", xtol=1e-12, ftol=1e-12).x
+
+    x = np.concatenate([_T_to_x(X0), _T_to_x(B0)])
+    for _ in range(2):
+        x = solve(x, whiteners(_x_to_T(x[:6]), _x_to_T(x[6:])))
+    X, B = _x_to_T(x[:6]), _x_to_T(x[6:])
     corr_rms = None
-    if free:
-        e = sol.x[12:].reshape(n, 6)
+    if robot_sigma_mm > 0 or robot_sigma_deg > 0:
+        # the robot corrections the fit implies: E_i = S_rob Je^T S_i^-1 r_i (Gaussian conditioning)
+        Ls = whiteners(X, B)
+        eps = []
+        for i in range(len(F)):
+            Je = approx_derivative(lambda e, i=i: residual6(X, B, i, e=e), np.zeros(6), method="3-point")
+            Sinv = Ls[i] @ Ls[i].T
+            eps.append(-S_rob @ Je.T @ Sinv @ residual6(X, B, i))
+        e = np.array(eps)
         corr_rms = (float(np.sqrt(np.mean(e[:, 3:] ** 2))), float(np.degrees(np.sqrt(np.mean(e[:, :3] ** 2)))))
-    return HandEyeResult("refined", X, _x_to_T(sol.x[6:12]), brms, brot, er, et, reprojection_rms_px=rms,
+    _, brms, brot, er, et = _hand_eye_residuals(X, F, C, obj)
+    return HandEyeResult("refined", X, B, brms, brot, er, et,
+                         reprojection_rms_px=float(np.sqrt(np.mean(np.square(rms_v)))),
                          robot_correction_rms=corr_rms)
 
 
