@@ -575,13 +575,21 @@ _CalOut = Annotated[
 _CalDist = Annotated[str, typer.Option(help="Camera distortion model: full | k1k2p | radial | k1 | none.")]
 
 
+_RobotMm = Annotated[float, typer.Option(help="Robot pose repeatability (1 sigma per axis), mm; 0 = exact poses.")]
+_RobotDeg = Annotated[float, typer.Option(help="Robot rotation repeatability (1 sigma per axis), deg.")]
+
+
 def _calibrate(step: str, capture_dir: Path, out: Path | None, distortion: str = "k1k2p",
-               projector_distortion: str = "radial", refine_stereo: bool = True) -> None:
+               projector_distortion: str = "radial", refine_stereo: bool = True, robot_sigma_mm: float = 0.02,
+               robot_sigma_deg: float = 0.01) -> None:
     from globallocal import calibrate as cal
 
     def _do() -> None:
+        if robot_sigma_mm < 0 or robot_sigma_deg < 0:
+            raise UserError(f"robot sigmas must be >= 0, got {robot_sigma_mm} mm and {robot_sigma_deg} deg")
         opts = cal.CalibrateOptions(distortion=distortion, projector_distortion=projector_distortion,
-                                    refine_stereo=refine_stereo)
+                                    refine_stereo=refine_stereo, robot_sigma_mm=robot_sigma_mm,
+                                    robot_sigma_deg=robot_sigma_deg)
         cset = cal.open_set(capture_dir)
         dest = out if out is not None else cal.default_out(capture_dir)
         steps = cal.available_steps(cset) if step == "all" else [step]
@@ -639,12 +647,15 @@ def calibrate_projector_cmd(
     "hand-eye",
     help=(
         "Camera-to-flange transform T_flange_cam0 (eye in hand) from the flange and board poses: "
-        "cv2.calibrateHandEye methods compared, then refined by reprojection; T_base_cam0 from the scan pose.\n\n"
+        "cv2.calibrateHandEye methods compared, then a maximum-likelihood refinement weighing the image and "
+        "robot-pose uncertainty; T_base_cam0 from the scan pose.\n\n"
         "Example: globallocal calibrate hand-eye /tmp/calib"
     ),
 )
-def calibrate_hand_eye_cmd(capture_dir: _CalDir, out: _CalOut = None, distortion: _CalDist = "k1k2p") -> None:
-    _calibrate("hand-eye", capture_dir, out, distortion)
+def calibrate_hand_eye_cmd(capture_dir: _CalDir, out: _CalOut = None, distortion: _CalDist = "k1k2p",
+                           robot_sigma_mm: _RobotMm = 0.02, robot_sigma_deg: _RobotDeg = 0.01) -> None:
+    _calibrate("hand-eye", capture_dir, out, distortion, robot_sigma_mm=robot_sigma_mm,
+               robot_sigma_deg=robot_sigma_deg)
 
 
 @calibrate_app.command(
@@ -655,8 +666,9 @@ def calibrate_hand_eye_cmd(capture_dir: _CalDir, out: _CalOut = None, distortion
         "OUT/laser_calibration.yaml.\n\nExample: globallocal calibrate laser /tmp/calib"
     ),
 )
-def calibrate_laser_cmd(capture_dir: _CalDir, out: _CalOut = None, distortion: _CalDist = "k1k2p") -> None:
-    _calibrate("laser", capture_dir, out, distortion)
+def calibrate_laser_cmd(capture_dir: _CalDir, out: _CalOut = None, distortion: _CalDist = "k1k2p",
+                        robot_sigma_mm: _RobotMm = 0.02, robot_sigma_deg: _RobotDeg = 0.01) -> None:
+    _calibrate("laser", capture_dir, out, distortion, robot_sigma_mm=robot_sigma_mm, robot_sigma_deg=robot_sigma_deg)
 
 
 @calibrate_app.command(
@@ -664,8 +676,9 @@ def calibrate_laser_cmd(capture_dir: _CalDir, out: _CalOut = None, distortion: _
     help="Every step the set supports: cameras, projector, hand-eye (and laser).\n\n"
     "Example: globallocal calibrate all /tmp/calib --out /tmp/calib-result",
 )
-def calibrate_all_cmd(capture_dir: _CalDir, out: _CalOut = None, distortion: _CalDist = "k1k2p") -> None:
-    _calibrate("all", capture_dir, out, distortion)
+def calibrate_all_cmd(capture_dir: _CalDir, out: _CalOut = None, distortion: _CalDist = "k1k2p",
+                      robot_sigma_mm: _RobotMm = 0.02, robot_sigma_deg: _RobotDeg = 0.01) -> None:
+    _calibrate("all", capture_dir, out, distortion, robot_sigma_mm=robot_sigma_mm, robot_sigma_deg=robot_sigma_deg)
 
 
 @app.command(
