@@ -281,3 +281,45 @@ def test_light_plane_needs_more_than_one_line():
     pts = np.c_[xy, 0.01 * xy[:, 0] + 1.7 * xy[:, 1] + 150.0]
     p = fit_light_plane(pts)
     assert p.A == pytest.approx(0.01) and p.B == pytest.approx(1.7) and p.C == pytest.approx(150.0)
+
+
+def test_hand_eye_refinement_absorbs_robot_pose_noise():
+    """Synthetic corners (0.03 px noise) and flange poses with 0.02 mm / 0.01 deg noise: the
+    maximum-likelihood refinement stays within 0.1 mm / 0.05 deg; taking the poses as exact does not."""
+    from scipy.spatial.transform import Rotation
+
+    from structured_light.calib_target import default_board_pose, plan_views, rig_at, virtual_mount
+    from structured_light.calibrate import calibrate_hand_eye, refine_hand_eye, transform_error
+
+    board = Checkerboard()
+    Tb = default_board_pose(board, seed=0)
+    X, _ = virtual_mount(TRUE)
+    rng = np.random.default_rng(7)
+    plans = plan_views(board, Tb, TRUE, X, n_views=24, n_coded=0, rng=rng)
+    obj = board.object_points()
+    ob = obj @ Tb[:3, :3].T + Tb[:3, 3]
+    F, obs, C = [], [], []
+    K0, D0 = TRUE.cam0.K, TRUE.cam0.dist
+    for p in plans:
+        px, _ = rig_at(TRUE, p.T_base_cam0).cam0.project(ob)
+        px = px + 0.03 * rng.standard_normal(px.shape)
+        dT = np.eye(4)
+        dT[:3, :3] = Rotation.from_rotvec(np.radians(0.01) * rng.standard_normal(3)).as_matrix()
+        dT[:3, 3] = 0.02 * rng.standard_normal(3)
+        F.append(p.T_base_flange @ dT)
+        obs.append({"cam0": (px, K0, D0, np.eye(4))})
+        ok, rv, tv = cv2.solvePnP(obj, px, K0, D0)
+        C.append(cal_T(rv, tv))
+    methods, _ = calibrate_hand_eye(F, C, obj)
+    ml = refine_hand_eye(methods[0], F, obs, obj, pixel_sigma_px=0.03, robot_sigma_mm=0.02, robot_sigma_deg=0.01)
+    exact = refine_hand_eye(methods[0], F, obs, obj, pixel_sigma_px=0.03, robot_sigma_mm=0.0, robot_sigma_deg=0.0)
+    dt, dr = transform_error(ml.T_flange_cam, X)
+    assert dt < 0.1 and dr < 0.05, (dt, dr)
+    assert transform_error(exact.T_flange_cam, X)[0] > dt
+    assert ml.robot_correction_rms is not None and ml.robot_correction_rms[0] < 0.06
+
+
+def cal_T(rv, tv):
+    from structured_light.calibrate import rt_to_T
+
+    return rt_to_T(rv, tv)
