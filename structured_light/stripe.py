@@ -351,6 +351,38 @@ def _band_centroids(band, mask, bgc, hw, vmax):  # noqa: ANN001, ANN202 - numba 
     return centre, mass, sig, peak, sat
 
 
+@numba.njit(cache=True, nogil=True)
+def _hough_peak(u, v, ct, st, rho_step):  # noqa: ANN001, ANN202 - numba kernel
+    """Eq. 10 ``r = u cos(theta) + v sin(theta)``: the best ``(votes, theta index, rho)``.
+
+    Votes go into bins of ``rho_step`` over the occupied rho range; the score of
+    a bin is its votes plus its upper neighbour's (a line straddling a bin edge).
+    """
+    n, T = u.shape[0], ct.shape[0]
+    rmin = 1e30
+    rmax = -1e30
+    for i in range(n):
+        for t in range(T):
+            r = u[i] * ct[t] + v[i] * st[t]
+            if r < rmin:
+                rmin = r
+            if r > rmax:
+                rmax = r
+    nR = int((rmax - rmin) / rho_step) + 2
+    acc = np.zeros((nR, T), np.int32)
+    inv = 1.0 / rho_step
+    for i in range(n):
+        for t in range(T):
+            acc[int((u[i] * ct[t] + v[i] * st[t] - rmin) * inv), t] += 1
+    best, bi, bt = -1, 0, 0
+    for ri in range(nR - 1):
+        for t in range(T):
+            sc = acc[ri, t] + acc[ri + 1, t]
+            if sc > best:
+                best, bi, bt = sc, ri, t
+    return best, bt, (bi + 1.0) * rho_step + rmin
+
+
 @dataclass(frozen=True)
 class _Centres:
     u: np.ndarray  # distorted column of each centre (int)
@@ -544,7 +576,6 @@ def _extract_segments(u: np.ndarray, v: np.ndarray, cfg: StripeConfig) -> list[S
     n = len(u)
     thetas = np.radians(np.arange(cfg.theta_range_deg[0], cfg.theta_range_deg[1] + 1e-9, cfg.theta_step_deg))
     ct, st = np.cos(thetas), np.sin(thetas)
-    T = len(thetas)
     rho_step = max(cfg.rho_step_px, 1.2 * cfg.stripe_sigma_px)
     remaining = np.ones(n, bool)
     tol = cfg.inlier_tol_px
@@ -552,7 +583,6 @@ def _extract_segments(u: np.ndarray, v: np.ndarray, cfg: StripeConfig) -> list[S
     max_gap = max(4.0, 2.0 * cfg.stripe_sigma_px)
     min_pts = max(5, int(cfg.min_segment_px * 0.5))
     segs: list[StripeSegment] = []
-    tidx = np.arange(T, dtype=np.int32)
     u32, v32 = u.astype(np.float32), v.astype(np.float32)
     ct32, st32 = ct.astype(np.float32), st.astype(np.float32)
     for _ in range(cfg.max_lines * 2):
@@ -561,20 +591,12 @@ def _extract_segments(u: np.ndarray, v: np.ndarray, cfg: StripeConfig) -> list[S
             break
         stride = max(1, len(idx) // 250)
         vi = idx[::stride]
-        # eq. 10 votes, accumulator spanning only the occupied rho range
-        r = u32[vi, None] * ct32[None, :] + v32[vi, None] * st32[None, :]
-        rmin = float(r.min())
-        ri = ((r - np.float32(rmin)) * np.float32(1.0 / rho_step)).astype(np.int32)
-        nR = int(ri.max()) + 2
-        acc = np.bincount((ri * T + tidx[None, :]).ravel(), minlength=nR * T).reshape(nR, T)
-        # a line straddles two rho bins: sum neighbours
-        acc2 = acc[:-1] + acc[1:]
-        peak = int(np.argmax(acc2))
-        votes = int(acc2.ravel()[peak]) * stride
+        # eq. 10 votes (compiled): accumulator over the occupied rho range, a line
+        # straddling two rho bins counted in both
+        votes, pt, rho = _hough_peak(u32[vi], v32[vi], ct32, st32, float(rho_step))
+        votes *= stride
         if votes < min_pts:
             break
-        pr, pt = divmod(peak, T)
-        rho = (pr + 1.0) * rho_step + rmin
         d = np.abs(u[idx] * ct[pt] + v[idx] * st[pt] - rho)
         inl = idx[d <= max(2.0 * rho_step, tol)]
         if len(inl) < min_pts:
