@@ -158,6 +158,8 @@ def timing_pass(frames: list, profile: str, repeats: int = 5) -> dict:
 
     sensor = get_laser_sensor(profile)
     cfg = sensor.stripe_config(joint="butt", search_below_mm=5.0)
+    threads = cv2.getNumThreads()
+    cv2.setNumThreads(1)  # as refine_path runs it
     for im in frames[:3]:
         process_stripe(im, cfg, camera=sensor.camera, triangulator=sensor)
     wall, cpu = [], []
@@ -170,9 +172,10 @@ def timing_pass(frames: list, profile: str, repeats: int = 5) -> dict:
             w.append(time.perf_counter() - t0)
         wall.append(w)
         cpu.append(c)
+    cv2.setNumThreads(threads)
     W, C = np.array(wall) * 1e3, np.array(cpu) * 1e3
     return {"frames": len(frames), "repeats": repeats, "image_size": list(frames[0].shape[::-1]),
-            "cv2_threads": cv2.getNumThreads(),
+            "cv2_threads": 1,
             "wall_ms_median": round(float(np.median(W)), 3), "wall_ms_p90": round(float(np.percentile(W, 90)), 3),
             "wall_ms_median_of_best": round(float(np.median(W.min(axis=1))), 3),
             "cpu_thread_ms_median": round(float(np.median(C)), 3),

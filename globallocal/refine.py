@@ -21,6 +21,7 @@ import math
 import time
 from collections.abc import Callable
 
+import cv2
 import numpy as np
 
 from globallocal.config import RefineConfig
@@ -143,33 +144,21 @@ def refine_path(
             if progress is not None:
                 progress(1)
 
-    run(plan, 0)
+    # OpenCV single-threaded for the stripe processing: its operations run on small
+    # ROIs where thread hand-off costs more than it saves (and the renderer or
+    # reader keeps the other core busy); restored afterwards
+    cv_threads = cv2.getNumThreads()
+    cv2.setNumThreads(1)
+    try:
+        run(plan, 0)
+        ends = _search_ends(coarse, scanner, sensor, cfg, meas, masses, kinds, run) if cfg.end_search_mm > 0 \
+            else {"start": None, "end": None}
+    finally:
+        cv2.setNumThreads(cv_threads)
     if not meas:
         raise ValueError("the laser scanner delivered no frames")
     fcfg = FusionConfig(min_confidence=cfg.min_confidence, outlier_mm=cfg.outlier_mm, smoothing=cfg.smoothing,
                         corner_angle_deg=cfg.corner_angle_deg)
-    # seam ends: where the stripe's mass fraction across the part's end falls to 1/2;
-    # an end-search frame counts as on the part only if its point continues the
-    # path of the regular frames (a spurious V beyond the end does not)
-    ends: dict = {"start": None, "end": None}
-    if cfg.end_search_mm > 0:
-        base_path = _regular_path(coarse, meas, kinds, fcfg)
-        for side in ("start", "end"):
-            for _round in range(3):
-                agree = _agrees_with(base_path, meas, max(0.3, cfg.outlier_mm))
-                est = _end_estimate(meas, masses, kinds, side, sensor.sheet_sigma_mm, cfg.min_confidence, agree)
-                ends[side] = est
-                if est is None or not scanner.can_replan:
-                    break
-                lo, hi = sorted((est["s_in"], est["s_out"]))
-                if hi - lo <= 0.15 and abs(est["s_stop"] - est["s_out"]) <= 1.0:
-                    break
-                # fresh frames over the bracket and the misses after it (a miss may be noise)
-                lo, hi = sorted((est["s_in"], est["s_stop"]))
-                extra = lo + (hi - lo) * (np.arange(1, 5) / 5.0)
-                kind = np.full(len(extra), 1 if side == "start" else 2, np.int8)
-                run(plan_stations(coarse, extra, sensor=sensor, standoff_mm=cfg.standoff_mm, kind=kind,
-                                  step_mm=cfg.step_mm), len(meas))
     ts = time.perf_counter()
     # joint by majority of the frames with a point when not given
     if jt == "auto":
@@ -307,6 +296,39 @@ def _inconsistent_frames(s: np.ndarray, grooves: dict, usable: np.ndarray, joint
                 out[i] = True
                 break
     return out
+
+
+def _search_ends(coarse: SeamPath, scanner: LaserScanner, sensor: LaserSensor, cfg: RefineConfig,
+                 meas: list[FrameMeasurement], masses: list[float], kinds: list[int], run) -> dict:  # noqa: ANN001
+    """Seam ends: where the stripe's mass fraction across the part's end falls to 1/2.
+
+    An end-search frame counts as on the part only if its point continues the
+    path of the regular frames (a spurious V beyond the end does not). A scanner
+    that can re-plan gets up to three rounds of four fresh frames over the
+    bracket and the misses after it (a miss may be noise).
+    """
+    fcfg = FusionConfig(min_confidence=cfg.min_confidence, outlier_mm=cfg.outlier_mm, smoothing=cfg.smoothing,
+                        corner_angle_deg=cfg.corner_angle_deg)
+    ends: dict = {"start": None, "end": None}
+    if not meas:
+        return ends
+    base_path = _regular_path(coarse, meas, kinds, fcfg)
+    for side in ("start", "end"):
+        for _round in range(3):
+            agree = _agrees_with(base_path, meas, max(0.3, cfg.outlier_mm))
+            est = _end_estimate(meas, masses, kinds, side, sensor.sheet_sigma_mm, cfg.min_confidence, agree)
+            ends[side] = est
+            if est is None or not scanner.can_replan:
+                break
+            lo, hi = sorted((est["s_in"], est["s_out"]))
+            if hi - lo <= 0.15 and abs(est["s_stop"] - est["s_out"]) <= 1.0:
+                break
+            lo, hi = sorted((est["s_in"], est["s_stop"]))
+            extra = lo + (hi - lo) * (np.arange(1, 5) / 5.0)
+            kind = np.full(len(extra), 1 if side == "start" else 2, np.int8)
+            run(plan_stations(coarse, extra, sensor=sensor, standoff_mm=cfg.standoff_mm, kind=kind,
+                              step_mm=cfg.step_mm), len(meas))
+    return ends
 
 
 def _regular_path(coarse: SeamPath, meas: list[FrameMeasurement], kinds: list[int],
