@@ -182,6 +182,26 @@ def timing_pass(frames: list, profile: str, repeats: int = 5) -> dict:
             "load_average": [round(x, 2) for x in os.getloadavg()]}
 
 
+def timing_frames(profile: str, kinds: list[str], per_kind: int = 6) -> list:
+    """Stripe frames of each workpiece, clean and with welding noise, at evenly spread stations."""
+    from structured_light.laser import plan_rescan
+
+    frames = []
+    sensor = get_laser_sensor(profile)
+    for kind in kinds:
+        wp = make_workpiece(kind, seed=0)
+        coarse = coarse_from_truth(wp.seam_base, wp.joint_normal_base, sigma_mm=0.3, seed=100,
+                                   corners_base=wp.corners_base)
+        plan = plan_rescan(coarse, sensor=sensor, end_search_mm=0.0)
+        rng = np.random.default_rng(1)
+        for weld in (False, True):
+            sim = SimulatedLaserScanner(sensor, wp.part_mesh.vertices, wp.part_mesh.faces, table_top_z_mm=0.0,
+                                        seed=7, welding=WeldingNoise() if weld else None)
+            for i in np.linspace(3, len(plan) - 4, per_kind).astype(int):
+                frames.append(sim.render(plan.T_base_flange[i], rng))
+    return frames
+
+
 def _table(runs: list[dict]) -> str:
     rows = ["| workpiece | welding | fine RMSE x/y/z | fine max x/y/z | coarse RMSE x/y/z | fine vs coarse RMSE x/y/z "
             "| groove err: width/depth/gap/angle | ends start/end | frames used/scanned | wrong in path | stripe ms |",
@@ -210,8 +230,17 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--coarse", default="synthetic", choices=("synthetic", "real"))
     ap.add_argument("--json", type=Path, default=None)
     ap.add_argument("--repeats", type=int, default=5)
+    ap.add_argument("--timing-only", action="store_true",
+                    help="only the stripe timing pass on rendered frames (6 per workpiece, clean and welding)")
     args = ap.parse_args(argv)
     logging.basicConfig(level=logging.WARNING)
+    if args.timing_only:
+        timing = timing_pass(timing_frames(args.profile, args.kinds.split(",")), args.profile, args.repeats)
+        print(json.dumps(timing, indent=1))
+        if args.json:
+            args.json.parent.mkdir(parents=True, exist_ok=True)
+            args.json.write_text(json.dumps({"stripe_timing": timing}, indent=1))
+        return 0
     frames: list = []
     runs = []
     modes = {"off": [False], "on": [True], "both": [False, True]}[args.welding]
