@@ -119,14 +119,19 @@ def _serve_viewer(results_dir: Path, *, host: str, port: int, max_points: int) -
     viewer = ViewerApp(results_dir, host=host, port=port, max_points=max_points)
     if port not in (0, viewer.port):
         console.print(f"port {port} is busy: using {viewer.port}")
-    console.print(f"viewer: [bold]{viewer.url}[/]  ({len(viewer.set_names)} set(s); Ctrl-C to stop)")
     try:
+        # the URL is printed inside the try: a Ctrl-C right after it still stops cleanly
+        console.print(f"viewer: [bold]{viewer.url}[/]  ({len(viewer.set_names)} set(s); Ctrl-C to stop)")
         while True:
             time.sleep(0.5)
     except KeyboardInterrupt:
-        console.print("viewer stopped")
+        pass
     finally:
-        viewer.stop()
+        try:
+            viewer.stop()
+        except KeyboardInterrupt:  # a second Ctrl-C while stopping
+            pass
+    console.print("viewer stopped")
 
 
 def _run_batch_cmd(capture_dirs: list[Path], out: Path, cfg: PipelineConfig, *, jobs: int, force: bool) -> None:
