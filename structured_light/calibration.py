@@ -110,20 +110,34 @@ def write_calibration(calib: RigCalibration, path: str | os.PathLike) -> None:
             os.unlink(tmp)
 
 
-def _read_mat(fs: cv2.FileStorage, key: str, shape: tuple[int, ...], path: Path) -> np.ndarray:
+def read_fs_matrix(
+    fs: cv2.FileStorage, key: str, shape: tuple[int, ...], path: Path, *, required: bool = True, what: str = "calibration"
+) -> np.ndarray | None:
+    """A finite matrix of ``shape`` from an OpenCV FileStorage, or None if optional and absent.
+
+    Raises:
+        ValueError: the key is missing (when required), not a matrix, of the wrong
+            size, or contains NaN/inf - naming the file and the key.
+    """
     node = fs.getNode(key)
     if node.empty():
-        raise ValueError(f"{path}: calibration key '{key}' is missing")
+        if required:
+            raise ValueError(f"{path}: {what} key '{key}' is missing")
+        return None
     m = node.mat()
     if m is None:
-        raise ValueError(f"{path}: calibration key '{key}' is not a matrix")
+        raise ValueError(f"{path}: {what} key '{key}' is not a matrix")
     m = np.asarray(m, dtype=np.float64)
     if m.size != int(np.prod(shape)):
-        raise ValueError(f"{path}: calibration key '{key}' must have {np.prod(shape)} values, got shape {m.shape}")
+        raise ValueError(f"{path}: {what} key '{key}' must have {int(np.prod(shape))} values, got shape {m.shape}")
     m = m.reshape(shape)
     if not np.all(np.isfinite(m)):
-        raise ValueError(f"{path}: calibration key '{key}' contains NaN or inf")
+        raise ValueError(f"{path}: {what} key '{key}' contains NaN or inf")
     return m
+
+
+def _read_mat(fs: cv2.FileStorage, key: str, shape: tuple[int, ...], path: Path) -> np.ndarray:
+    return read_fs_matrix(fs, key, shape, path)
 
 
 def read_calibration(path: str | os.PathLike) -> RigCalibration:

@@ -61,6 +61,7 @@ import cv2
 import numpy as np
 from scipy.spatial.transform import Rotation
 
+from structured_light.calibration import read_fs_matrix
 from structured_light.camera import PinholeModel
 from structured_light.checks import check_points, check_transform
 from structured_light.render import SceneCaster
@@ -391,21 +392,7 @@ def write_laser_calibration(sensor: LaserSensor, path: str | os.PathLike) -> Non
 
 
 def _mat(fs: cv2.FileStorage, key: str, shape: tuple[int, ...], path: Path, *, required: bool = True):
-    node = fs.getNode(key)
-    if node.empty():
-        if required:
-            raise ValueError(f"{path}: laser calibration key '{key}' is missing")
-        return None
-    m = node.mat()
-    if m is None:
-        raise ValueError(f"{path}: laser calibration key '{key}' is not a matrix")
-    m = np.asarray(m, dtype=np.float64)
-    if m.size != int(np.prod(shape)):
-        raise ValueError(f"{path}: laser calibration key '{key}' must have {int(np.prod(shape))} values, got {m.shape}")
-    m = m.reshape(shape)
-    if not np.all(np.isfinite(m)):
-        raise ValueError(f"{path}: laser calibration key '{key}' contains NaN or inf")
-    return m
+    return read_fs_matrix(fs, key, shape, path, required=required, what="laser calibration")
 
 
 def read_laser_calibration(path: str | os.PathLike) -> LaserSensor:
