@@ -2,14 +2,17 @@
 
 Usage::
 
-    .venv/bin/python bench/bench_decode.py [--sets DIR] [--repeat 3] [--skip-opencv] [--json out.json]
+    .venv/bin/python bench/bench_decode.py [--sets DIR] [--repeat 3] [--wait-load 1.5] [--skip-opencv]
+        [--json out.json] [--md out.md]
 
 Capture sets (reference profile, straight workpiece, seed 0) are looked for in
 ``--sets`` as ``ref_straight`` (shop noise, Gray code), ``ref_straight_ps4``
 (shop noise, plus 4-step phase shift) and ``ref_straight_harsh`` (harsh noise);
-missing ones are rendered first (about 35-50 s each). Truth: the part mesh of
-the set plus the backing table rebuilt from ``workpiece.json``, ray cast per
-camera pixel with :func:`structured_light.render.render_pixel_truth`.
+missing ones are rendered first (about 35-60 s each; the same sets as
+``globallocal simulate --profile reference --workpiece straight --seed 0
+[--phase-steps 4 | --noise harsh]``). Truth: the part mesh of the set plus the
+backing table rebuilt from ``workpiece.json``, ray cast per camera pixel with
+:func:`structured_light.render.render_pixel_truth`.
 
 Figures:
 
@@ -19,18 +22,27 @@ Figures:
 * fraction of all points within 0.5 mm of the surface; outlier fraction (> 1 mm);
 * completeness: pixels with a point / pixels that see a projector-lit surface
   (``lit`` and cos(incidence) > 0.05);
-* decode + triangulation time with the images in memory (best and median of
-  ``--repeat``; the first call also builds the per-camera undistortion tables),
-  PNG load time, megapixel-patterns per second;
+* decode + triangulation time with the images in memory: median (and best) of
+  ``--repeat`` calls after one warm-up call (the warm-up loads the compiled
+  kernels and builds the per-calibration ray tables; its time is reported as
+  the first call), with the process CPU time of those calls and the load
+  average around them; PNG load time; megapixel-patterns per second;
 * OpenCV contrib ``cv2.structured_light.GrayCodePattern.decode`` on the same
   42 Gray images per camera, in its own virtual environment (``--cv-venv``,
-  created with ``opencv-contrib-python-headless`` if missing).
+  created with ``opencv-contrib-python-headless`` if missing), timed the same
+  way (median of ``--repeat`` after a warm-up), and the ratio to ours.
+
+Other engineers share the 2-core machine: ``--wait-load L`` waits (up to
+``--wait-timeout`` s) until the 1-minute load average is at most ``L`` before
+each timing block, and the table states the load that was measured.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import os
+import platform
 import subprocess
 import sys
 import tempfile
@@ -45,7 +57,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from globallocal.capture_io import read_capture_set, write_capture_set  # noqa: E402
-from globallocal.config import SimulateConfig  # noqa: E402
+from globallocal.config import DecodeConfig, SimulateConfig  # noqa: E402
 from globallocal.simulate import simulate_capture  # noqa: E402
 from structured_light import triangulate as tri  # noqa: E402
 from structured_light._open3d import o3d  # noqa: E402
@@ -128,17 +140,37 @@ def evaluate(cloud, truths, scene_caster: SceneCaster, plate_normal: np.ndarray)
     return out
 
 
+def load_avg() -> float:
+    return float(os.getloadavg()[0])
+
+
+def wait_for_load(max_load: float | None, timeout_s: float) -> float:
+    """Wait until the 1-minute load average is at most ``max_load`` (or the timeout); returns the load."""
+    t0 = time.time()
+    while max_load is not None and load_avg() > max_load and time.time() - t0 < timeout_s:
+        time.sleep(5.0)
+    return load_avg()
+
+
 def time_decode(cap: CaptureSet, repeat: int, **kw) -> dict:
+    """First call (cold ray tables) and ``repeat`` timed calls: wall and process CPU seconds, load around them."""
     tri._LUT_CACHE.clear()
     t = time.perf_counter()
     cloud = decode_capture(cap, **kw)
     cold = time.perf_counter() - t
-    times = []
+    del cloud
+    load0 = load_avg()
+    times, cpus = [], []
     for _ in range(repeat):
-        t = time.perf_counter()
+        t, c = time.perf_counter(), time.process_time()
         cloud = decode_capture(cap, **kw)
         times.append(time.perf_counter() - t)
-    return {"cloud": cloud, "cold_s": cold, "best_s": min(times), "median_s": float(np.median(times))}
+        cpus.append(time.process_time() - c)
+        del cloud
+    return {
+        "cold_s": cold, "best_s": min(times), "median_s": float(np.median(times)), "times_s": times,
+        "cpu_median_s": float(np.median(cpus)), "load_before": load0, "load_after": load_avg(),
+    }
 
 
 CV_SCRIPT = textwrap.dedent(
@@ -168,16 +200,22 @@ CV_SCRIPT = textwrap.dedent(
     proj_w, proj_h = int(sys.argv[4]), int(sys.argv[5])
     gc = cv2.structured_light.GrayCodePattern.create(proj_w, proj_h)
     assert gc.getNumberOfPatternImages() == len(imgs[0]), (gc.getNumberOfPatternImages(), len(imgs[0]))
-    t = time.perf_counter()
+    repeat = int(sys.argv[6])
     ok, disp = gc.decode(imgs, None, blacks, whites, cv2.structured_light.DECODE_3D_UNDERWORLD)
-    t_dec = time.perf_counter() - t
-    print(json.dumps({"ok": bool(ok), "decode_s": t_dec, "load_s": t_load, "images_per_camera": len(imgs[0]),
-                      "cv_version": cv2.__version__}))
+    times = []
+    for _ in range(repeat):
+        t = time.perf_counter()
+        ok, disp = gc.decode(imgs, None, blacks, whites, cv2.structured_light.DECODE_3D_UNDERWORLD)
+        times.append(time.perf_counter() - t)
+    times.sort()
+    print(json.dumps({"ok": bool(ok), "decode_s": times[len(times) // 2], "best_s": times[0], "load_s": t_load,
+                      "images_per_camera": len(imgs[0]), "cv_version": cv2.__version__,
+                      "threads": cv2.getNumThreads()}))
     """
 )
 
 
-def opencv_contrib(folder: Path, cap: CaptureSet, venv: Path) -> dict:
+def opencv_contrib(folder: Path, cap: CaptureSet, venv: Path, repeat: int) -> dict:
     py = venv / "bin" / "python"
     if not py.exists():
         print(f"creating {venv} with opencv-contrib-python-headless ...", flush=True)
@@ -197,7 +235,7 @@ def opencv_contrib(folder: Path, cap: CaptureSet, venv: Path) -> dict:
         f.write(CV_SCRIPT)
         script = f.name
     r = subprocess.run(
-        [str(py), script, str(folder), str(n_bits(pw)), str(n_bits(ph)), str(pw), str(ph)],
+        [str(py), script, str(folder), str(n_bits(pw)), str(n_bits(ph)), str(pw), str(ph), str(repeat)],
         capture_output=True, text=True,
     )
     Path(script).unlink(missing_ok=True)
@@ -206,17 +244,36 @@ def opencv_contrib(folder: Path, cap: CaptureSet, venv: Path) -> dict:
     return json.loads(r.stdout.strip().splitlines()[-1])
 
 
+def cpu_model() -> str:
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or "unknown CPU"
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--sets", type=Path, default=Path("/tmp/globallocal-decode-bench"))
     ap.add_argument("--repeat", type=int, default=3)
+    ap.add_argument("--wait-load", type=float, default=None, help="wait for this 1-min load average before timing")
+    ap.add_argument("--wait-timeout", type=float, default=900.0)
     ap.add_argument("--skip-opencv", action="store_true")
+    ap.add_argument("--skip-accuracy", action="store_true")
     ap.add_argument("--cv-venv", type=Path, default=Path("/tmp/cvcontrib-venv"))
     ap.add_argument("--json", type=Path, default=None)
+    ap.add_argument("--md", type=Path, default=None, help="also write the table (markdown) here")
     args = ap.parse_args()
+    if args.repeat < 1:
+        raise SystemExit("--repeat must be >= 1")
     args.sets.mkdir(parents=True, exist_ok=True)
     rows: list[tuple[str, str, str]] = []
-    res: dict = {}
+    default = DecodeConfig().method
+    other = "projector" if default != "projector" else "both"
+    res: dict = {"machine": {"cpu": cpu_model(), "cores": os.cpu_count(), "python": platform.python_version(),
+                             "numpy": np.__version__, "opencv": cv2.__version__}, "default_method": default}
 
     # ---------------------------------------------------------------- speed
     gray_dir = ensure_set(args.sets, "ref_straight")
@@ -226,68 +283,92 @@ def main() -> None:
     n_img, H, W = cap.images[0].shape
     mp_patterns = 2 * n_img * W * H / 1e6
     res["load_png_s"] = t_load
-    for method in ("both", "projector"):
+    for method in (default, other):
+        res[f"load_wait_{method}"] = wait_for_load(args.wait_load, args.wait_timeout)
         tm = time_decode(cap, args.repeat, method=method)
-        res[f"time_{method}"] = {k: v for k, v in tm.items() if k != "cloud"}
-        rows.append((f"decode + triangulate, method={method} (2 x {n_img} x {W}x{H}, in memory)",
-                     f"{tm['best_s']:.2f} s best, {tm['median_s']:.2f} s median, {tm['cold_s']:.2f} s first call",
+        res[f"time_{method}"] = tm
+        tag = " (default)" if method == default else ""
+        rows.append((f"decode + triangulation, `{method}`{tag}, 2 x {n_img} x {W}x{H} in memory",
+                     f"{tm['median_s']:.2f} s median of {args.repeat} (best {tm['best_s']:.2f} s; first call "
+                     f"{tm['cold_s']:.2f} s), CPU {tm['cpu_median_s']:.2f} s, load {tm['load_before']:.1f}",
                      "<= 1.0 s"))
-        rows.append((f"  megapixel-patterns / s ({method})", f"{mp_patterns / tm['best_s']:.0f}", ""))
-    tm = time_decode(cap, args.repeat, method="both", robust=True)
-    res["time_both_robust"] = {k: v for k, v in tm.items() if k != "cloud"}
-    rows.append(("decode + triangulate, method=both --robust", f"{tm['best_s']:.2f} s best", ""))
-    rows.append(("PNG load (2 x 44 images, 4 threads)", f"{t_load:.2f} s", "reported separately"))
+        rows.append((f"  megapixel-patterns / s, `{method}`", f"{mp_patterns / tm['median_s']:.0f}", ""))
+    res["load_wait_robust"] = wait_for_load(args.wait_load, args.wait_timeout)
+    tm = time_decode(cap, args.repeat, method=default, robust=True)
+    res["time_robust"] = tm
+    rows.append((f"decode + triangulation, `{default}` --robust",
+                 f"{tm['median_s']:.2f} s median (CPU {tm['cpu_median_s']:.2f} s, load {tm['load_before']:.1f})", ""))
+    rows.append((f"PNG load (2 x {n_img} images)", f"{t_load:.2f} s", "reported separately"))
     if args.skip_opencv:
         res["opencv_contrib"] = {"skipped": "--skip-opencv"}
     else:
-        res["opencv_contrib"] = opencv_contrib(gray_dir, cap, args.cv_venv)
+        wait_for_load(args.wait_load, args.wait_timeout)
+        load_cv = load_avg()
+        res["opencv_contrib"] = opencv_contrib(gray_dir, cap, args.cv_venv, args.repeat)
+        res["opencv_contrib"]["load_before"] = load_cv
     cv = res["opencv_contrib"]
     if "decode_s" in cv:
-        ratio = cv["decode_s"] / res["time_both"]["best_s"]
-        rows.append((f"OpenCV contrib GrayCodePattern.decode {cv['cv_version']} (2 x {cv['images_per_camera']} images, disparity only)",
-                     f"{cv['decode_s']:.2f} s", f"ours (both, incl. triangulation) is {ratio:.1f}x faster"))
+        ratio = cv["decode_s"] / res[f"time_{default}"]["median_s"]
+        rows.append((f"OpenCV contrib `GrayCodePattern.decode` {cv['cv_version']} (2 x {cv['images_per_camera']} "
+                     f"images, disparity only, {cv['threads']} threads)",
+                     f"{cv['decode_s']:.2f} s median (best {cv['best_s']:.2f} s), load {cv['load_before']:.1f}",
+                     f"ours (`{default}`, with triangulation) {ratio:.1f}x faster"))
     else:
         rows.append(("OpenCV contrib GrayCodePattern.decode", "skipped", cv.get("skipped", "")))
 
     # ------------------------------------------------------------- accuracy
-    scene, plate_n = truth_scene(cap)
-    truths = [render_pixel_truth(scene, c, cap.calibration.projector) for c in cap.calibration.cameras]
-    acc = {}
-    for name, kw in (("gray", {}), ("gray_projector", {"method": "projector"}), ("gray_stereo", {"method": "stereo"})):
-        acc[name] = evaluate(decode_capture(cap, **kw), truths, scene, plate_n)
-    del cap
-    ps_dir = ensure_set(args.sets, "ref_straight_ps4")
-    cap_ps = read_capture_set(ps_dir)
-    acc["phase"] = evaluate(decode_capture(cap_ps), truths, scene, plate_n)
-    acc["phase"]["gamma"] = decode_capture(cap_ps, method="projector").stats["cameras"]["cam0"]["phase_gamma"]
-    del cap_ps
-    harsh_dir = ensure_set(args.sets, "ref_straight_harsh")
-    cap_h = read_capture_set(harsh_dir)
-    acc["harsh_robust"] = evaluate(decode_capture(cap_h, robust=True), truths, scene, plate_n)
-    acc["harsh_plain"] = evaluate(decode_capture(cap_h), truths, scene, plate_n)
-    del cap_h
-    res["accuracy"] = acc
-    g, p = acc["gray"], acc["phase"]
-    rows += [
-        ("flat plate RMS to surface, shop, phase shift (both)", f"{p['flat_rms_mm']:.3f} mm", "<= 0.05 mm"),
-        ("flat plate RMS to surface, shop, Gray code alone (both)", f"{g['flat_rms_mm']:.3f} mm", "<= 0.15 mm"),
-        ("  Gray alone, projector only / stereo only",
-         f"{acc['gray_projector']['flat_rms_mm']:.3f} / {acc['gray_stereo']['flat_rms_mm']:.3f} mm", ""),
-        ("points within 0.5 mm, shop, Gray / phase", f"{100 * g['within_0.5mm']:.2f} % / {100 * p['within_0.5mm']:.2f} %",
-         ">= 99 %"),
-        ("completeness vs projector-lit pixels, shop, Gray / phase",
-         f"{100 * g['completeness']:.2f} % / {100 * p['completeness']:.2f} %", ">= 97 %"),
-        ("harsh outliers > 1 mm, --robust", f"{100 * acc['harsh_robust']['outliers_1mm']:.3f} %", "<= 0.5 %"),
-        ("  harsh outliers > 1 mm, plain / completeness robust",
-         f"{100 * acc['harsh_plain']['outliers_1mm']:.3f} % / {100 * acc['harsh_robust']['completeness']:.2f} %", ""),
-        ("points (shop, Gray, both)", f"{g['points']:,}", ""),
-    ]
+    if not args.skip_accuracy:
+        scene, plate_n = truth_scene(cap)
+        truths = [render_pixel_truth(scene, c, cap.calibration.projector) for c in cap.calibration.cameras]
+        acc = {}
+        for name, kw in (("gray", {"method": default}), ("gray_both", {"method": "both"}),
+                         ("gray_projector", {"method": "projector"}), ("gray_stereo", {"method": "stereo"})):
+            if name == "gray_both" and default == "both" or name == "gray_projector" and default == "projector":
+                continue
+            acc[name] = evaluate(decode_capture(cap, **kw), truths, scene, plate_n)
+        del cap
+        cap_ps = read_capture_set(ensure_set(args.sets, "ref_straight_ps4"))
+        acc["phase"] = evaluate(decode_capture(cap_ps, method=default), truths, scene, plate_n)
+        acc["phase"]["gamma"] = decode_capture(cap_ps, method="projector").stats["cameras"]["cam0"]["phase_gamma"]
+        del cap_ps
+        cap_h = read_capture_set(ensure_set(args.sets, "ref_straight_harsh"))
+        acc["harsh_robust"] = evaluate(decode_capture(cap_h, method=default, robust=True), truths, scene, plate_n)
+        acc["harsh_plain"] = evaluate(decode_capture(cap_h, method=default), truths, scene, plate_n)
+        del cap_h
+        res["accuracy"] = acc
+        g, p = acc["gray"], acc["phase"]
+        alt = acc.get("gray_both", acc.get("gray_projector"))
+        alt_name = "both" if "gray_both" in acc else "projector"
+        rows += [
+            (f"flat plate RMS to the surface, shop, phase shift (`{default}`)", f"{p['flat_rms_mm']:.4f} mm", "<= 0.05 mm"),
+            (f"flat plate RMS to the surface, shop, Gray code alone (`{default}`)", f"{g['flat_rms_mm']:.4f} mm",
+             "<= 0.15 mm"),
+            (f"  Gray alone, `{alt_name}` / `stereo` (cam0 only)",
+             f"{alt['flat_rms_mm']:.4f} / {acc['gray_stereo']['flat_rms_mm']:.4f} mm", ""),
+            ("points within 0.5 mm of the surface, shop, Gray / phase",
+             f"{100 * g['within_0.5mm']:.3f} % / {100 * p['within_0.5mm']:.3f} %", ">= 99 %"),
+            ("completeness vs projector-lit pixels, shop, Gray / phase",
+             f"{100 * g['completeness']:.2f} % / {100 * p['completeness']:.2f} %", ">= 97 %"),
+            (f"  completeness, `{alt_name}` / `stereo` (cam0 only)",
+             f"{100 * alt['completeness']:.2f} % / {100 * acc['gray_stereo']['completeness']:.2f} %", ""),
+            ("harsh: outliers > 1 mm with --robust", f"{100 * acc['harsh_robust']['outliers_1mm']:.3f} %", "<= 0.5 %"),
+            ("  harsh: outliers without --robust / completeness with --robust",
+             f"{100 * acc['harsh_plain']['outliers_1mm']:.3f} % / {100 * acc['harsh_robust']['completeness']:.2f} %",
+             ""),
+            (f"points (shop, Gray, `{default}`)", f"{g['points']:,}", ""),
+        ]
+    m = res["machine"]
+    head = (f"Machine: {m['cores']} cores, {m['cpu']}; Python {m['python']}, numpy {m['numpy']}, "
+            f"OpenCV {m['opencv']}; default method `{default}`. Load = 1-minute load average when timing.")
     w0 = max(len(r[0]) for r in rows)
     w1 = max(len(r[1]) for r in rows)
-    print(f"\n| {'figure'.ljust(w0)} | {'measured'.ljust(w1)} | target |")
-    print(f"|{'-' * (w0 + 2)}|{'-' * (w1 + 2)}|---|")
-    for a, b, c in rows:
-        print(f"| {a.ljust(w0)} | {b.ljust(w1)} | {c} |")
+    lines = [head, "", f"| {'figure'.ljust(w0)} | {'measured'.ljust(w1)} | target |",
+             f"|{'-' * (w0 + 2)}|{'-' * (w1 + 2)}|---|"]
+    lines += [f"| {a.ljust(w0)} | {b.ljust(w1)} | {c} |" for a, b, c in rows]
+    table = "\n".join(lines)
+    print("\n" + table)
+    if args.md:
+        args.md.write_text(table + "\n")
     if args.json:
         args.json.write_text(json.dumps(res, indent=2, default=float) + "\n")
 

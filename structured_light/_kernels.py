@@ -653,7 +653,7 @@ def triangulate(
 
 
 @nb.njit(**_JIT)
-def stereo_table(px, py, reasons, W, lut_u, lut_v, pw, ph, max_std_px, table):  # pragma: no cover - compiled
+def stereo_table(px, py, reasons, W, lut_u, lut_v, pw, ph, max_std_px, acc, table):  # pragma: no cover - compiled
     """Invert one camera's code maps: at each projector pixel, the camera position with that code.
 
     Each valid pixel with both codes votes for the projector pixel nearest its
@@ -663,10 +663,10 @@ def stereo_table(px, py, reasons, W, lut_u, lut_v, pw, ph, max_std_px, table):  
     spread more than ``max_std_px`` (camera px, RMS) are dropped. The table gets
     the undistorted normalised camera coordinates of the mean position
     (bilinear in the camera's ray table ``lut_u``/``lut_v``), NaN where no vote.
+    ``acc``: zeroed (ph * pw, 4) float64 work array (sum u, sum v, sum u^2 + v^2, count).
     """
     n = px.size
     H = n // W
-    acc = np.zeros((ph * pw, 4), np.float64)  # sum u, sum v, sum u^2 + v^2, count
     cell = np.empty(W, np.int64)
     uu = np.empty(W, np.float64)
     vv = np.empty(W, np.float64)

@@ -65,6 +65,7 @@ Sub-pixel refinement (``subpixel=True``):
 from __future__ import annotations
 
 import logging
+import threading
 import time
 from collections.abc import Callable, Sequence
 from concurrent.futures import ThreadPoolExecutor
@@ -91,6 +92,51 @@ MAX_EDGE_SPAN_PX = 16.0
 _PRIMARY_LUT = np.array(
     [-1] + [min(i for i in range(8) if r & (1 << i)) for r in range(1, 256)], np.int8
 )
+
+
+class _ScratchPool:
+    """Big work arrays kept between decodes so that they are not page-faulted anew on every call.
+
+    A fresh 20 MB array costs more in page faults than the kernel that fills it
+    (a second or more per capture on a loaded 2-core VM). :func:`decode_capture`
+    gives its temporaries and its per-camera decodes back here when it is done;
+    at most ``per_key`` arrays per (shape, dtype) are kept. :func:`clear_scratch`
+    frees them.
+    """
+
+    def __init__(self, per_key: int = 6) -> None:
+        self._lock = threading.Lock()
+        self._free: dict[tuple, list[np.ndarray]] = {}
+        self._per_key = per_key
+
+    def take(self, shape: tuple[int, ...], dtype: np.dtype | type) -> np.ndarray:
+        key = (tuple(int(n) for n in shape), np.dtype(dtype).str)
+        with self._lock:
+            lst = self._free.get(key)
+            if lst:
+                return lst.pop()
+        return np.empty(key[0], dtype)
+
+    def give(self, *arrays: np.ndarray | None) -> None:
+        with self._lock:
+            for a in arrays:
+                if a is None or not a.flags.owndata or not a.flags.writeable or a.nbytes < (1 << 20):
+                    continue
+                lst = self._free.setdefault((a.shape, a.dtype.str), [])
+                if len(lst) < self._per_key and not any(a is b for b in lst):
+                    lst.append(a)
+
+    def clear(self) -> None:
+        with self._lock:
+            self._free.clear()
+
+
+_SCRATCH = _ScratchPool()
+
+
+def clear_scratch() -> None:
+    """Free the work arrays the decoder keeps for reuse between calls."""
+    _SCRATCH.clear()
 
 
 @dataclass(frozen=True)
@@ -257,21 +303,27 @@ def _stripe_edges(
     """
     H, W = code.shape
     pos, neg = gray
-    t_edge = np.empty((H, W), np.float32)
+    t_edge = _SCRATCH.take((H, W), np.float32)
     use_thr = thr_img is not None
     K.edge_offsets(code, reasons, stack, np.asarray(pos, np.int64), np.asarray(neg, np.int64),
                    thr_img if use_thr else stack[0], use_thr, _transition_bit_table(size).astype(np.int32),
                    along_rows, t_edge)
     if along_rows:
         K.interp_rows(code, reasons, t_edge, MAX_EDGE_SPAN_PX, value, refined, np.uint8(ref_bit))
+        _SCRATCH.give(t_edge)
         return
     # down the columns: the same row pass on transposed maps (cv2.transpose is a fast blocked copy)
-    ref_t = np.zeros((W, H), np.uint8)
-    val_t = np.empty((W, H), np.float32)
-    K.interp_rows(cv2.transpose(code), cv2.transpose(reasons), cv2.transpose(t_edge), MAX_EDGE_SPAN_PX,
-                  val_t, ref_t, np.uint8(ref_bit))
+    ref_t = _SCRATCH.take((W, H), np.uint8)
+    ref_t.fill(0)
+    val_t = _SCRATCH.take((W, H), np.float32)
+    code_t = cv2.transpose(code, dst=_SCRATCH.take((W, H), code.dtype))
+    reasons_t = cv2.transpose(reasons, dst=_SCRATCH.take((W, H), np.uint8))
+    edge_t = cv2.transpose(t_edge, dst=_SCRATCH.take((W, H), np.float32))
+    K.interp_rows(code_t, reasons_t, edge_t, MAX_EDGE_SPAN_PX, val_t, ref_t, np.uint8(ref_bit))
     cv2.transpose(val_t, dst=value)
-    cv2.bitwise_or(refined, cv2.transpose(ref_t), dst=refined)
+    back = cv2.transpose(ref_t, dst=_SCRATCH.take((H, W), np.uint8))
+    cv2.bitwise_or(refined, back, dst=refined)
+    _SCRATCH.give(t_edge, ref_t, val_t, code_t, reasons_t, edge_t, back)
 
 
 def estimate_phase_gamma(samples: np.ndarray, steps: int) -> float:
@@ -453,7 +505,7 @@ def decode_camera(
     black = stack[idx.black]
     min_c = float(min_contrast_8bit) * scale
     min_b = float(min_bit_contrast_8bit) * scale
-    contrast_raw = cv2.subtract(white, black)  # saturating at 0
+    contrast_raw = cv2.subtract(white, black, dst=_SCRATCH.take((H, W), white.dtype))  # saturating at 0
     has_inv = idx.gray["x"][1][0] >= 0
     thr_img = None if has_inv else cv2.addWeighted(white, 0.5, black, 0.5, 0.0)
     unc_thr = min_b if has_inv else min_b / 2.0
@@ -470,11 +522,13 @@ def decode_camera(
     pos_x, neg_x = idx.gray["x"]
     has_y = "y" in idx.gray
     pos_y, neg_y = idx.gray["y"] if has_y else ([], [])
-    code_x = np.empty((H, W), np.int16)
-    code_y = np.empty((H, W), np.int16) if has_y else np.full((H, W), -1, np.int16)
-    reasons = np.empty((H, W), np.uint8)
-    med_x = np.empty((H, W), np.uint16)
-    med_y = np.empty((H, W), np.uint16) if has_y else med_x
+    code_x = _SCRATCH.take((H, W), np.int16)
+    code_y = _SCRATCH.take((H, W), np.int16)
+    if not has_y:
+        code_y.fill(-1)
+    reasons = _SCRATCH.take((H, W), np.uint8)
+    med_x = _SCRATCH.take((H, W), np.uint16)
+    med_y = _SCRATCH.take((H, W), np.uint16) if has_y else med_x
     t_bits = time.perf_counter()
     n_clip = K.decode_gray(
         stack, idx.white, idx.black, thr_img if thr_img is not None else white, thr_img is not None,
@@ -487,21 +541,24 @@ def decode_camera(
     )
     # decode consistency: integer code against its 5x5 median
     if consistency_px > 0:
-        mx = cv2.medianBlur(med_x, 5)
-        my = cv2.medianBlur(med_y, 5) if has_y else mx
+        mx = cv2.medianBlur(med_x, 5, dst=_SCRATCH.take((H, W), np.uint16))
+        my = cv2.medianBlur(med_y, 5, dst=_SCRATCH.take((H, W), np.uint16)) if has_y else mx
         K.consistency(code_x, mx, code_y, my, has_y, reasons, float(consistency_px))
+        _SCRATCH.give(mx, my)
+    _SCRATCH.give(med_x, med_y)
     t_bits = time.perf_counter() - t_bits
 
     # sub-pixel: interpolation between the stripe edges (rows for the column
     # code, columns for the row code), then phase shift where the set has it
     t_sub = time.perf_counter()
-    refined = np.zeros((H, W), np.uint8)
+    refined = _SCRATCH.take((H, W), np.uint8)
+    refined.fill(0)
     values = {}
     ok = (reasons == 0) if idx.phase and subpixel else None
     gammas = {}
     for ai, axis in enumerate(("x", "y") if has_y else ("x",)):
         code = code_x if axis == "x" else code_y
-        val = np.empty((H, W), np.float32)
+        val = _SCRATCH.take((H, W), np.float32)
         if not subpixel:
             K.codes_to_values(code.reshape(-1), reasons.reshape(-1), val.reshape(-1))
         else:
@@ -524,12 +581,16 @@ def decode_camera(
     t_sub = time.perf_counter() - t_sub
 
     px = values["x"]
-    py = values["y"] if has_y else np.full((H, W), np.nan, np.float32)
-    primary = np.empty((H, W), np.int8)
+    if has_y:
+        py = values["y"]
+    else:
+        py = _SCRATCH.take((H, W), np.float32)
+        py.fill(np.nan)
+    primary = _SCRATCH.take((H, W), np.int8)
     counts = np.zeros(9, np.int64)
     K.finalize(reasons.reshape(-1), refined.reshape(-1), px.reshape(-1), py.reshape(-1), has_y,
                _PRIMARY_LUT, primary.reshape(-1), counts)
-    valid = reasons == 0
+    valid = np.equal(reasons, 0, out=_SCRATCH.take((H, W), np.bool_))
     stats = {
         "pixels": int(H * W),
         "valid": int(counts[6]),
@@ -727,11 +788,22 @@ def decode_capture(
         W, H = capture.image_size
         active = (0,) if method == "stereo" else (0, 1)
         partners: list = [None, None]
+        tables: list = [None, None]
         alphas = [1.0, 1.0]
         kappas = [float("nan"), float("nan")]
         if method in ("stereo", "both"):
             need = (1,) if method == "stereo" else (0, 1)
-            tables = _both(lambda i: stereo_table(cams[i], decs[i]) if i in need else None)
+            pw, ph = proj.width, proj.height
+
+            def _table(i: int) -> np.ndarray | None:
+                if i not in need:
+                    return None
+                work = _SCRATCH.take((ph * pw, 4), np.float64)
+                t = stereo_table(cams[i], decs[i], out=_SCRATCH.take((ph, pw, 2), np.float64), work=work)
+                _SCRATCH.give(work)
+                return t
+
+            tables = _both(_table)
             for ci in active:
                 partners[ci] = StereoPartner.of(cams[ci], cams[1 - ci], tables[1 - ci])
             if method == "both":
@@ -767,6 +839,11 @@ def decode_capture(
     finally:
         if pool is not None:
             pool.shutdown()
+    # the decodes and tables do not leave this function: their arrays serve the next call
+    for d in decs:
+        _SCRATCH.give(d.proj_x, d.proj_y, d.valid, d.reasons, d.primary, d.code_x, d.code_y, d.refined,
+                      d.contrast_raw)
+    _SCRATCH.give(*[tb for tb in tables if tb is not None])
     if [w[0] for w in written] != n_pts:
         raise RuntimeError(f"triangulation wrote {[w[0] for w in written]} points, counted {n_pts}")
     t_tri = time.perf_counter() - t1
@@ -820,6 +897,7 @@ __all__ = [
     "METHODS",
     "CameraDecode",
     "check_capture_for_decoding",
+    "clear_scratch",
     "decode_capture",
     "PatternIndex",
     "decode_camera",

@@ -303,7 +303,14 @@ class StereoPartner:
                              float(max_jump_px) / float(other.K[0, 0]))
 
 
-def stereo_table(cam: PinholeModel, dec: CameraDecode, *, max_std_px: float = 0.5) -> np.ndarray:
+def stereo_table(
+    cam: PinholeModel,
+    dec: CameraDecode,
+    *,
+    max_std_px: float = 0.5,
+    out: np.ndarray | None = None,
+    work: np.ndarray | None = None,
+) -> np.ndarray:
     """Invert a camera's decoded code maps over the projector pixels.
 
     Every valid pixel of ``dec`` votes for the projector pixel nearest its
@@ -315,6 +322,8 @@ def stereo_table(cam: PinholeModel, dec: CameraDecode, *, max_std_px: float = 0.
         cam: The camera that ``dec`` belongs to.
         dec: Its decode (needs column and row codes).
         max_std_px: Largest RMS spread of the votes of one projector pixel, camera px.
+        out: Optional (proj_height, proj_width, 2) float64 array to write the table into.
+        work: Optional (proj_height * proj_width, 4) float64 work array (vote sums).
 
     Returns:
         (proj_height, proj_width, 2) float64 undistorted normalised coordinates
@@ -327,9 +336,13 @@ def stereo_table(cam: PinholeModel, dec: CameraDecode, *, max_std_px: float = 0.
     if (W, H) != (cam.width, cam.height):
         raise ValueError(f"decode is {W}x{H} but {cam.name} is {cam.width}x{cam.height}")
     lut = normalized_lut(cam)
-    table = np.empty((ph, pw, 2), np.float64)
+    table = np.empty((ph, pw, 2), np.float64) if out is None else out
+    acc = np.empty((ph * pw, 4), np.float64) if work is None else work
+    if table.shape != (ph, pw, 2) or table.dtype != np.float64 or acc.shape != (ph * pw, 4) or acc.dtype != np.float64:
+        raise ValueError(f"out must be ({ph}, {pw}, 2) float64 and work ({ph * pw}, 4) float64")
+    acc.fill(0.0)
     K.stereo_table(dec.proj_x.reshape(-1), dec.proj_y.reshape(-1), dec.reasons.reshape(-1), W,
-                   lut[..., 0], lut[..., 1], pw, ph, float(max_std_px), table)
+                   lut[..., 0], lut[..., 1], pw, ph, float(max_std_px), acc, table)
     return table
 
 
