@@ -104,7 +104,7 @@ class _ScratchPool:
     frees them.
     """
 
-    def __init__(self, per_key: int = 6) -> None:
+    def __init__(self, per_key: int = 8) -> None:
         self._lock = threading.Lock()
         self._free: dict[tuple, list[np.ndarray]] = {}
         self._per_key = per_key
