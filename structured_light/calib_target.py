@@ -40,8 +40,8 @@ import numpy as np
 from scipy import ndimage
 from scipy.spatial.transform import Rotation
 
-from structured_light.calibration import RigCalibration, _inv
-from structured_light.camera import PinholeModel
+from structured_light.calibration import RigCalibration
+from structured_light.camera import PinholeModel, transform_inverse
 from structured_light.checks import check_transform
 from structured_light.patterns import Pattern, make_sequence, pattern_image
 from structured_light.render import NoiseProfile
@@ -211,7 +211,7 @@ def virtual_mount(calib: RigCalibration) -> tuple[np.ndarray, np.ndarray]:
     T_scan = np.eye(4)
     T_scan[:3, :3] = Rotation.from_euler("xyz", [180.0, 4.0, 20.0], degrees=True).as_matrix()
     T_scan[:3, 3] = calib.cam0.center_base + np.array([110.0, 35.0, 130.0])
-    return _inv(T_scan) @ calib.T_base_cam0, T_scan
+    return transform_inverse(T_scan) @ calib.T_base_cam0, T_scan
 
 
 def rig_at(calib: RigCalibration, T_base_cam0: np.ndarray) -> RigCalibration:
@@ -333,7 +333,7 @@ def plan_views(
     T_scan = calib.T_base_cam0
     centre = T_base_board[:3, :3] @ board.center() + T_base_board[:3, 3]
     normal_up = -T_base_board[:3, 2]
-    T_flange_inv = _inv(T_flange_cam0)
+    T_flange_inv = transform_inverse(T_flange_cam0)
     plans: list[ViewPlan] = []
     tries = 0
     # tilt strata: coded views evenly over the tilt range, the others shuffled
@@ -849,7 +849,7 @@ def plan_laser_views(
     x0, x1, y0, y1 = board.checker_extent()
     need = min_stripe_fraction * min(x1 - x0, y1 - y0)
     cam = sensor.camera
-    T_fc_inv = _inv(sensor.T_flange_cam)
+    T_fc_inv = transform_inverse(sensor.T_flange_cam)
     strata = rng.permutation(n_views)
     plans: list[ViewPlan] = []
     tries = 0

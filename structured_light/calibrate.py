@@ -51,6 +51,7 @@ from scipy.optimize._numdiff import approx_derivative
 from scipy.spatial.transform import Rotation
 
 from structured_light.calib_target import Checkerboard
+from structured_light.camera import transform_inverse
 from structured_light.checks import check_points, check_transform
 
 log = logging.getLogger(__name__)
@@ -79,14 +80,6 @@ def rt_to_T(rvec_or_R: np.ndarray, t: np.ndarray) -> np.ndarray:
     return T
 
 
-def inv_T(T: np.ndarray) -> np.ndarray:
-    """Inverse of a rigid (4, 4) transform."""
-    Ti = np.eye(4)
-    Ti[:3, :3] = T[:3, :3].T
-    Ti[:3, 3] = -T[:3, :3].T @ T[:3, 3]
-    return Ti
-
-
 def rotation_angle_deg(R: np.ndarray) -> float:
     """Angle of a (3, 3) rotation, degrees."""
     c = (np.trace(R) - 1.0) / 2.0
@@ -95,7 +88,7 @@ def rotation_angle_deg(R: np.ndarray) -> float:
 
 def transform_error(T_est: np.ndarray, T_true: np.ndarray) -> tuple[float, float]:
     """``(translation_mm, rotation_deg)`` between two (4, 4) transforms."""
-    dT = inv_T(T_true) @ T_est
+    dT = transform_inverse(T_true) @ T_est
     return float(np.linalg.norm(T_est[:3, 3] - T_true[:3, 3])), rotation_angle_deg(dT[:3, :3])
 
 
@@ -555,7 +548,7 @@ def calibrate_stereo(
     for o, a, b in zip(obj, pa, pb, strict=True):
         _, ra, ta = cv2.solvePnP(o, a, cal_a.K, cal_a.dist)
         _, rb, tb = cv2.solvePnP(o, b, cal_b.K, cal_b.dist)
-        rel.append(rt_to_T(rb, tb) @ inv_T(rt_to_T(ra, ta)))
+        rel.append(rt_to_T(rb, tb) @ transform_inverse(rt_to_T(ra, ta)))
     R0 = Rotation.from_matrix(np.array([T[:3, :3] for T in rel])).mean().as_matrix()
     T0 = np.median(np.array([T[:3, 3] for T in rel]), axis=0)
     keep = list(range(len(views)))
@@ -949,8 +942,8 @@ def _hand_eye_residuals(
     board_rot = float(np.sqrt(np.mean(np.square(rot))))
     er, et = [], []
     for i in range(len(F) - 1):
-        A = inv_T(F[i]) @ F[i + 1]
-        Bm = C[i] @ inv_T(C[i + 1])
+        A = transform_inverse(F[i]) @ F[i + 1]
+        Bm = C[i] @ transform_inverse(C[i + 1])
         L, Rr = A @ X, X @ Bm
         er.append(rotation_angle_deg(L[:3, :3].T @ Rr[:3, :3]))
         et.append(np.linalg.norm(L[:3, 3] - Rr[:3, 3]))
@@ -1101,7 +1094,7 @@ def refine_hand_eye(
     X0, B0 = initial.T_flange_cam, initial.T_base_board
     C, info, rms_v = [], [], []
     for Fi, obs in zip(F, observations, strict=True):
-        T, JtJ, rv = rig_board_pose(obs, obj, inv_T(Fi @ X0) @ B0)
+        T, JtJ, rv = rig_board_pose(obs, obj, transform_inverse(Fi @ X0) @ B0)
         C.append(T)
         info.append(JtJ)
         rms_v.append(rv)
@@ -1112,7 +1105,7 @@ def refine_hand_eye(
                   d: np.ndarray | None = None) -> np.ndarray:
         Fi = F[i] @ (_exp6(e) if e is not None else np.eye(4))
         Ci = (_exp6(d) if d is not None else np.eye(4)) @ C[i]
-        return _log6(inv_T(B) @ Fi @ X @ Ci)
+        return _log6(transform_inverse(B) @ Fi @ X @ Ci)
 
     def whiteners(X: np.ndarray, B: np.ndarray) -> list[np.ndarray]:
         out = []

@@ -26,7 +26,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from structured_light.camera import PinholeModel
+from structured_light.camera import PinholeModel, transform_inverse
 from structured_light.checks import check_rotation, check_transform
 
 
@@ -35,13 +35,6 @@ def _rt_to_T(R: np.ndarray, t: np.ndarray) -> np.ndarray:
     T[:3, :3] = R
     T[:3, 3] = np.asarray(t, dtype=np.float64).ravel()
     return T
-
-
-def _inv(T: np.ndarray) -> np.ndarray:
-    Ti = np.eye(4)
-    Ti[:3, :3] = T[:3, :3].T
-    Ti[:3, 3] = -T[:3, :3].T @ T[:3, 3]
-    return Ti
 
 
 @dataclass(frozen=True)
@@ -168,8 +161,8 @@ def read_calibration(path: str | os.PathLike) -> RigCalibration:
         T_base_cam0 = check_transform(_read_mat(fs, "T_base_cam0", (4, 4), path), name=f"{path}: T_base_cam0")
     finally:
         fs.release()
-    T_base_cam1 = T_base_cam0 @ _inv(_rt_to_T(R, T))
-    T_base_proj = T_base_cam0 @ _inv(_rt_to_T(Rp, Tp))
+    T_base_cam1 = T_base_cam0 @ transform_inverse(_rt_to_T(R, T))
+    T_base_proj = T_base_cam0 @ transform_inverse(_rt_to_T(Rp, Tp))
     w, h = int(size_c[0]), int(size_c[1])
     return RigCalibration(
         cam0=PinholeModel("cam0", w, h, K0, D0, T_base_cam0),

@@ -20,6 +20,15 @@ import numpy as np
 from structured_light.checks import check_points, check_transform
 
 
+def transform_inverse(T: np.ndarray) -> np.ndarray:
+    """Inverse of a rigid (4, 4) transform: ``T_b_a`` from ``T_a_b``."""
+    Ti = np.eye(4)
+    R = np.asarray(T)[:3, :3]
+    Ti[:3, :3] = R.T
+    Ti[:3, 3] = -R.T @ np.asarray(T)[:3, 3]
+    return Ti
+
+
 @dataclass(frozen=True)
 class PinholeModel:
     """A calibrated pinhole device (camera or projector).
@@ -62,11 +71,7 @@ class PinholeModel:
     @property
     def T_dev_base(self) -> np.ndarray:
         """(4, 4) base-to-device transform."""
-        T = np.eye(4)
-        R = self.T_base_dev[:3, :3]
-        T[:3, :3] = R.T
-        T[:3, 3] = -R.T @ self.T_base_dev[:3, 3]
-        return T
+        return transform_inverse(self.T_base_dev)
 
     @property
     def center_base(self) -> np.ndarray:

@@ -62,7 +62,7 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from structured_light.calibration import read_fs_matrix
-from structured_light.camera import PinholeModel
+from structured_light.camera import PinholeModel, transform_inverse
 from structured_light.checks import check_points, check_transform
 from structured_light.render import SceneCaster
 from structured_light.stripe import StripeConfig, StripeResult
@@ -75,13 +75,6 @@ SHEET_PLANES = 5
 SHEET_SPAN = 2.0
 LASER_SCAN_VERSION = 1
 LASER_CALIBRATION_FILE = "laser_calibration.yaml"
-
-
-def _inv(T: np.ndarray) -> np.ndarray:
-    Ti = np.eye(4)
-    Ti[:3, :3] = T[:3, :3].T
-    Ti[:3, 3] = -T[:3, :3].T @ T[:3, 3]
-    return Ti
 
 
 # =============================================================== the sensor
@@ -316,7 +309,7 @@ def design_sensor(
         yf = np.cross(zf, xf)
         T_cam_flange[:3, :3] = np.stack([xf, yf, zf], axis=1)
         T_cam_flange[:3, 3] = e - 120.0 * z_L + np.array([4.0, -2.5, 0.0])
-        T_flange_cam = _inv(T_cam_flange)
+        T_flange_cam = transform_inverse(T_cam_flange)
     return LaserSensor(
         name=name,
         camera=camera,
@@ -522,7 +515,7 @@ def plan_stations(
         raise ValueError("coarse path normals are parallel to its tangents; cannot orient the laser plane")
     nrm /= nn[:, None]
     T_bc = _station_cam_poses(sensor, pts, tan, nrm, standoff_mm)
-    T_bf = T_bc @ _inv(sensor.T_flange_cam)
+    T_bf = T_bc @ transform_inverse(sensor.T_flange_cam)
     return RescanPlan(
         T_base_flange=T_bf,
         T_base_cam=T_bc,
