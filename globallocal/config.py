@@ -135,6 +135,8 @@ class RefineConfig(_Section):
     end_margin_mm: float = Field(1.0, description="first/last station this far inside the coarse path's ends")
     end_search_mm: float = Field(2.0, description="seam-end search stations reach this far past the coarse ends (0 = off)")
     end_search_step_mm: float = Field(0.5, description="spacing of the seam-end search stations")
+    end_dense_mm: float = Field(10.0, ge=0.0, description="regular stations are denser over this length inside each end")
+    end_dense_step_mm: float = Field(0.5, gt=0.0, description="spacing of those denser stations")
     search_below_mm: float = Field(5.0, description="ignore stripe light this far below the planned seam point (0 = off)")
     sensor_profile: str = Field("auto", description="laser sensor: auto (= the capture's rig profile) | reference | test")
     laser_noise: str = Field("shop", description="simulated stripe radiometry: clean | shop | harsh")

@@ -42,6 +42,7 @@ from structured_light.laser import (
     SimulatedLaserScanner,
     WeldingNoise,
     get_laser_sensor,
+    light_near_point,
     measure_frame,
     plan_rescan,
     plan_stations,
@@ -114,13 +115,17 @@ def refine_path(
     if plan is None:
         plan = plan_rescan(coarse, sensor=sensor, step_mm=cfg.step_mm, standoff_mm=cfg.standoff_mm,
                            end_margin_mm=cfg.end_margin_mm, end_search_mm=cfg.end_search_mm,
-                           end_search_step_mm=cfg.end_search_step_mm)
+                           end_search_step_mm=cfg.end_search_step_mm, end_dense_mm=cfg.end_dense_mm,
+                           end_dense_step_mm=cfg.end_dense_step_mm)
     t_plan = time.perf_counter() - t0
     jt = _joint_of(coarse, cfg, joint)
     scfg = sensor.stripe_config(joint=jt, search_below_mm=cfg.search_below_mm or None)
     meas: list[FrameMeasurement] = []
-    masses: list[float] = []
     kinds: list[int] = []
+    # images of the frames around the seam's ends, for the light at the predicted root
+    end_images: dict[int, tuple[np.ndarray, np.ndarray]] = {}
+    # (the end-search frames and the END_REFERENCE_FRAMES regular ones next to each end)
+    end_regular: list[int] = []
     stripe_ms: list[float] = []
     timer = {"scan": 0.0, "stripe": 0.0}
 
@@ -138,9 +143,15 @@ def refine_path(
             m = measure_frame(res, sensor, frame.T_base_flange, index=frame.index, station_mm=frame.station_mm)
             timer["stripe"] += time.perf_counter() - ts
             stripe_ms.append(res.timing_ms)
-            meas.append(m)
-            masses.append(float(res.info.get("root_mass", 0.0)) if res.ok else 0.0)
             kinds.append(_station_kind(frame.station_mm, coarse, cfg))
+            if math.isfinite(frame.station_mm):
+                end_images[len(meas)] = (frame.image, frame.T_base_flange)
+                if kinds[-1] == 0:
+                    end_regular.append(len(meas))
+                    if len(end_regular) > 2 * END_REFERENCE_FRAMES:
+                        end_regular.sort(key=lambda i: meas[i].station_mm if i < len(meas) else frame.station_mm)
+                        end_images.pop(end_regular.pop(END_REFERENCE_FRAMES))
+            meas.append(m)
             if progress is not None:
                 progress(1)
 
@@ -151,7 +162,7 @@ def refine_path(
     cv2.setNumThreads(1)
     try:
         run(plan, 0)
-        ends = _search_ends(coarse, scanner, sensor, cfg, meas, masses, kinds, run) if cfg.end_search_mm > 0 \
+        ends = _search_ends(coarse, scanner, sensor, cfg, meas, kinds, end_images, run) if cfg.end_search_mm > 0 \
             else {"start": None, "end": None}
     finally:
         cv2.setNumThreads(cv_threads)
@@ -201,6 +212,7 @@ def refine_path(
     if s_range[1] is not None:
         partial |= (kd == 2) & ~(st_mm <= s_range[1] - margin)
     partial |= (kd != 0) & ~np.isfinite(st_mm)
+    partial |= _cut_by_end(meas, st_mm, s_range, jt, cfg.min_confidence)
     conf = np.where(partial, 0.0, conf)
     fine, finfo = fuse_seam_points(coarse, roots, conf, normals_base=normals, grooves=grooves, cfg=fcfg,
                                    s_range=s_range)
@@ -298,14 +310,76 @@ def _inconsistent_frames(s: np.ndarray, grooves: dict, usable: np.ndarray, joint
     return out
 
 
-def _search_ends(coarse: SeamPath, scanner: LaserScanner, sensor: LaserSensor, cfg: RefineConfig,
-                 meas: list[FrameMeasurement], masses: list[float], kinds: list[int], run) -> dict:  # noqa: ANN001
-    """Seam ends: where the stripe's mass fraction across the part's end falls to 1/2.
+#: Stripe flags of a groove cut short on one side: where the end face meets the
+#: seam obliquely the frames next to it lose one wall or top first.
+CUT_FLAGS = ("no_edges", "short_walls")
+#: Length of whole frames the cut frames are compared with, mm.
+CUT_ZONE_MM = 8.0
+#: Smallest distance from the whole frames' quadratic that marks a cut frame, mm.
+CUT_MIN_TOL_MM = 0.03
 
-    An end-search frame counts as on the part only if its point continues the
-    path of the regular frames (a spurious V beyond the end does not). A scanner
-    that can re-plan gets up to three rounds of four fresh frames over the
-    bracket and the misses after it (a miss may be noise).
+
+def _cut_by_end(meas: list[FrameMeasurement], st_mm: np.ndarray, s_range: tuple, joint: str,
+                min_conf: float) -> np.ndarray:
+    """(N,) bool: frames next to a measured end whose cut-short groove biases the seam point.
+
+    Frames between an end and the first whole groove inside it (stripe flags
+    :data:`CUT_FLAGS`) are compared with a quadratic through the whole frames
+    of the :data:`CUT_ZONE_MM` inside them; those further from it than three
+    times the whole frames' own scatter (at least ``CUT_MIN_TOL_MM``) are left
+    out. A fine camera measures them as well as the others and keeps them; a
+    coarse one loses the cut wall and is corrected. Fillets have no groove
+    edges and are left alone.
+    """
+    out = np.zeros(len(meas), bool)
+    if joint == "fillet":
+        return out
+    roots = np.array([m.root_base for m in meas])
+    for k, s_end in enumerate(s_range):
+        if s_end is None:
+            continue
+        dist = (st_mm - s_end) if k == 0 else (s_end - st_mm)
+        idx = [i for i in np.flatnonzero(np.isfinite(dist) & (dist <= 3.0 * CUT_ZONE_MM)) if meas[i].ok]
+        idx.sort(key=lambda i: dist[i])
+        cut = []
+        for i in idx:
+            if not any(f in meas[i].flags for f in CUT_FLAGS):
+                break
+            cut.append(i)
+        if not cut:
+            continue
+        d0 = dist[idx[len(cut)]] if len(cut) < len(idx) else np.inf
+        whole = [i for i in idx[len(cut):] if dist[i] <= d0 + CUT_ZONE_MM and meas[i].confidence >= min_conf
+                 and not any(f in meas[i].flags for f in CUT_FLAGS)]
+        if len(whole) < 6:
+            continue
+        x, y = dist[whole], roots[whole]
+        c = np.polynomial.polynomial.polyfit(x, y, 2)
+        r = np.linalg.norm(np.polynomial.polynomial.polyval(x, c).T - y, axis=1)
+        tol = max(3.0 * 1.4826 * float(np.median(r)), CUT_MIN_TOL_MM)
+        e = np.linalg.norm(np.polynomial.polynomial.polyval(dist[cut], c).T - roots[cut], axis=1)
+        out[np.asarray(cut)[e > tol]] = True
+    return out
+
+
+#: Regular frames next to each end whose root light is the "fully on the part" reference.
+END_REFERENCE_FRAMES = 5
+#: Box around the predicted root for the seam-end light, mm: half width beyond
+#: half the root gap, depth below and height above root level (the backing
+#: table 1.5 mm under a default root stays outside).
+END_BOX_MM = {"half_width": 0.3, "below": 0.8, "above": 1.2}
+
+
+def _search_ends(coarse: SeamPath, scanner: LaserScanner, sensor: LaserSensor, cfg: RefineConfig,
+                 meas: list[FrameMeasurement], kinds: list[int], images: dict, run) -> dict:  # noqa: ANN001
+    """Seam ends: where the light at the predicted root falls to half (seed 004's start search).
+
+    The regular frames give a path; each frame around an end is measured in a
+    small box of its light plane around that path's (extended) crossing, so a
+    frame counts whether or not its stripe still shows a whole groove - which it
+    does not where the end face meets the seam obliquely and cuts one wall off
+    first. A scanner that can re-plan gets up to three rounds of four fresh
+    frames over the bracket and the misses after it (a miss may be noise).
     """
     fcfg = FusionConfig(min_confidence=cfg.min_confidence, outlier_mm=cfg.outlier_mm, smoothing=cfg.smoothing,
                         corner_angle_deg=cfg.corner_angle_deg)
@@ -313,10 +387,13 @@ def _search_ends(coarse: SeamPath, scanner: LaserScanner, sensor: LaserSensor, c
     if not meas:
         return ends
     base_path = _regular_path(coarse, meas, kinds, fcfg)
+    if base_path is None:
+        return ends
+    light: dict[int, float] = {}
     for side in ("start", "end"):
         for _round in range(3):
-            agree = _agrees_with(base_path, meas, max(0.3, cfg.outlier_mm))
-            est = _end_estimate(meas, masses, kinds, side, sensor.sheet_sigma_mm, cfg.min_confidence, agree)
+            f = _root_light_fraction(meas, kinds, images, light, base_path, sensor, side, cfg.min_confidence)
+            est = _end_estimate(np.array([m.station_mm for m in meas]), f, side, sensor.sheet_sigma_mm)
             ends[side] = est
             if est is None or not scanner.can_replan:
                 break
@@ -342,63 +419,86 @@ def _regular_path(coarse: SeamPath, meas: list[FrameMeasurement], kinds: list[in
         return None
 
 
-def _agrees_with(path: SeamPath | None, meas: list[FrameMeasurement], tol_mm: float) -> np.ndarray:
-    """(N,) bool: the frame's point lies within ``tol_mm`` of ``path`` extended 5 mm past its ends."""
-    ok = np.array([m.ok for m in meas])
-    if path is None:
-        return ok
-    P = path.points_base
-    d0 = (P[1] - P[0]) / max(np.linalg.norm(P[1] - P[0]), 1e-12)
-    d1 = (P[-1] - P[-2]) / max(np.linalg.norm(P[-1] - P[-2]), 1e-12)
-    ext = np.vstack([P[0] - 5.0 * d0, P, P[-1] + 5.0 * d1])
-    out = np.zeros(len(meas), bool)
-    idx = np.flatnonzero(ok)
-    if len(idx):
-        _, c = project_to_polyline(np.array([meas[i].root_base for i in idx]), ext)
-        d = np.linalg.norm(np.array([meas[i].root_base for i in idx]) - c, axis=1)
-        out[idx] = d <= tol_mm
-    return out
+def _extended(points: np.ndarray, ext_mm: float) -> np.ndarray:
+    """(N+2, 3) polyline extended straight by ``ext_mm`` past both ends."""
+    d0 = points[min(4, len(points) - 1)] - points[0]
+    d1 = points[-1] - points[max(0, len(points) - 5)]
+    d0 /= max(float(np.linalg.norm(d0)), 1e-12)
+    d1 /= max(float(np.linalg.norm(d1)), 1e-12)
+    return np.vstack([points[0] - ext_mm * d0, points, points[-1] + ext_mm * d1])
 
 
-def _end_estimate(meas: list[FrameMeasurement], masses: list[float], kinds: list[int], side: str,
-                  sigma_mm: float, min_conf: float, agree: np.ndarray | None = None) -> dict | None:
-    """Seam end from the stripe mass fraction ``f`` of frames around one end.
+def _plane_crossing(poly: np.ndarray, normal: np.ndarray, point: np.ndarray) -> np.ndarray | None:
+    """(3,) the polyline's crossing with a plane nearest ``point`` (None if it does not cross)."""
+    d = (poly - point) @ normal
+    k = np.flatnonzero(np.sign(d[:-1]) * np.sign(d[1:]) <= 0)
+    if not len(k):
+        return None
+    t = d[k] / np.where(d[k] == d[k + 1], 1.0, d[k] - d[k + 1])
+    X = poly[k] + t[:, None] * (poly[k + 1] - poly[k])
+    return X[int(np.argmin(np.linalg.norm(X - point, axis=1)))]
+
+
+def _root_light_fraction(meas: list[FrameMeasurement], kinds: list[int], images: dict, cache: dict,
+                         path: SeamPath, sensor: LaserSensor, side: str, min_conf: float) -> np.ndarray:
+    """(N,) light at the predicted root over the reference of the regular frames at ``side``.
+
+    NaN for frames without a kept image or whose plane misses the path.
+    """
+    poly = _extended(path.points_base, 10.0)
+    gaps = [float(np.linalg.norm(m.points_base["gap_left"] - m.points_base["gap_right"]))
+            for m in meas if m.ok and "gap_left" in m.points_base]
+    half = 0.5 * (float(np.median(gaps)) if gaps else 0.0) + max(
+        END_BOX_MM["half_width"], 4.0 * sensor.standoff_mm / float(sensor.camera.K[0, 0]))
+    out = np.full(len(meas), np.nan)
+    for i, (img, T_bf) in images.items():
+        if i not in cache:
+            m = meas[i]
+            T_bc = sensor.T_base_cam(T_bf)
+            on_plane = T_bc[:3, :3] @ np.array([0.0, 0.0, sensor.plane[2]]) + T_bc[:3, 3]
+            X = _plane_crossing(poly, m.plane_normal_base, on_plane)
+            cache[i] = float("nan") if X is None else light_near_point(
+                img, sensor, T_bf, X, half_width_mm=half, below_mm=END_BOX_MM["below"],
+                above_mm=END_BOX_MM["above"])
+        out[i] = cache[i]
+    s = np.array([m.station_mm for m in meas])
+    reg = [i for i in images if kinds[i] == 0 and meas[i].ok and meas[i].confidence >= min_conf
+           and "glare" not in meas[i].flags and np.isfinite(out[i]) and math.isfinite(s[i])]
+    if len(reg) < 3:
+        return np.full(len(meas), np.nan)
+    reg.sort(key=lambda i: s[i])
+    ref = float(np.median(out[reg[:END_REFERENCE_FRAMES] if side == "start" else reg[-END_REFERENCE_FRAMES:]]))
+    if ref <= 0:
+        return np.full(len(meas), np.nan)
+    glare = np.array(["glare" in m.flags for m in meas])
+    mid = 0.5 * (path.arc_length_mm[0] + path.arc_length_mm[-1])
+    other = ~(s <= mid) if side == "start" else ~(s >= mid)
+    return np.where(glare | other, np.nan, out / ref)
+
+
+def _end_estimate(s: np.ndarray, f: np.ndarray, side: str, sigma_mm: float) -> dict | None:
+    """Seam end from the root-light fraction ``f`` of the frames at stations ``s`` around one end.
 
     With a Gaussian sheet of 1-sigma ``sigma_mm`` straddling the part's end face,
     ``f = Phi((s_edge - s) / sigma)`` (end side; mirrored at the start), so
     frames in the transition give ``s_edge = s + sigma Phi^-1(f)``. Returns None
-    when the search frames do not bracket an end.
+    when the frames do not bracket an end.
     """
+    from scipy.optimize import least_squares
     from scipy.stats import norm
 
-    s = np.array([m.station_mm for m in meas])
-    ok = np.array([m.ok and "glare" not in m.flags for m in meas])
-    kd = np.array(kinds)
-    mass = np.array(masses)
-    reg = np.flatnonzero((kd == 0) & ok & np.isfinite(s) & np.array([m.confidence >= min_conf for m in meas]))
-    if len(reg) < 3:
+    usable = np.isfinite(s) & np.isfinite(f)
+    idx = np.flatnonzero(usable)
+    if len(idx) < 3:
         return None
-    reg = reg[np.argsort(s[reg])]
-    ref_idx = reg[:5] if side == "start" else reg[-5:]
-    ref = float(np.median(mass[ref_idx]))
-    if ref <= 0:
-        return None
-    usable = np.isfinite(s) & ~np.array(["glare" in m.flags for m in meas])
-    f = np.where(ok, mass / ref, 0.0)
-    # frames near this end only, walked from the inside outward
-    if side == "start":
-        near = usable & (s <= s[ref_idx[-1]])
-    else:
-        near = usable & (s >= s[ref_idx[0]])
-    idx = np.flatnonzero(near)
     order = idx[np.argsort(s[idx])]
     if side == "start":
         order = order[::-1]
     seq_s, seq_f = s[order], f[order]
-    conf_ok = np.array([meas[i].confidence >= 0.3 and (agree is None or bool(agree[i])) for i in order])
-    on = (seq_f >= 0.5) & conf_ok
-    # walk outward: up to two failed frames in a row (spatter, a lost stripe) do not
-    # end the seam, a third does; the end lies after the last frame still on the part
+    on = seq_f >= 0.5
+    # walk outward from the inside: up to two failed frames in a row (spatter, a
+    # lost stripe) do not end the seam, a third does; the end lies after the last
+    # frame still on the part
     k, misses, stop = -1, 0, len(on) - 1
     for i in range(len(on)):
         if on[i]:
@@ -412,14 +512,24 @@ def _end_estimate(meas: list[FrameMeasurement], masses: list[float], kinds: list
         return None
     s_in, s_out, s_stop = float(seq_s[k]), float(seq_s[k + 1]), float(seq_s[stop])
     sign = 1.0 if side == "end" else -1.0
-    # transition frames: clearly dimmed (mass fluctuates by ~10 % inside; fume haze
-    # dims whole frames), at the bracket's inner end or inside it
+    # transition frames: clearly dimmed but not dark (the root light fluctuates
+    # by a few per cent on the part), at the bracket or within 2 sigma of it
     lo_b, hi_b = sorted((s_in, s_out))
-    tr = (seq_f > 0.3) & (seq_f < 0.85) & conf_ok & (seq_s >= lo_b - 1e-9) & (seq_s <= hi_b + 1e-9)
+    tr = (seq_f > 0.15) & (seq_f < 0.85) & (seq_s >= lo_b - 2 * sigma_mm) & (seq_s <= hi_b + 2 * sigma_mm)
     out = {"s_in": s_in, "s_out": s_out, "s_stop": s_stop, "transition": bool(tr.any()), "frames": int(tr.sum())}
     if tr.any():
-        est = seq_s[tr] + sign * sigma_mm * norm.ppf(np.clip(seq_f[tr], 1e-3, 1 - 1e-3))
-        out["s_edge"] = float(np.clip(np.mean(est), lo_b - 2 * sigma_mm, hi_b + 2 * sigma_mm))
+        # first guess from each transition frame, then one fit of the edge and the
+        # light scale (the reference frames' root light varies by 10-30 %) to the
+        # frames within 1 mm of it, robust to a frame dimmed by spatter or haze
+        est = seq_s[tr] + sign * sigma_mm * norm.ppf(seq_f[tr])
+        s0 = float(np.clip(np.mean(est), lo_b - 2 * sigma_mm, hi_b + 2 * sigma_mm))
+        win = np.abs(seq_s - s0) <= 1.0
+        xs, ys = seq_s[win], seq_f[win]
+        fit = least_squares(lambda p: p[1] * norm.cdf(sign * (p[0] - xs) / sigma_mm) - ys, [s0, 1.0],
+                            loss="soft_l1", f_scale=0.1)
+        ok_fit = fit.success and abs(fit.x[0] - s0) < 3 * sigma_mm and 0.5 < fit.x[1] < 2.0
+        out["s_edge"] = float(fit.x[0]) if ok_fit else s0
+        out["light_scale"] = float(fit.x[1]) if ok_fit else 1.0
     else:
         out["s_edge"] = 0.5 * (s_in + s_out)
     return out

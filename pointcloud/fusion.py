@@ -533,14 +533,17 @@ def fuse_seam_points(
             S, D = np.concatenate([S, [sb]]), np.vstack([D, Db])
     ext0 = float(np.clip(S[0] - sa, 0.0, cfg.max_extrapolation_mm))
     ext1 = float(np.clip(sb - S[-1], 0.0, cfg.max_extrapolation_mm))
-    t0 = D[min(5, len(D) - 1)] - D[0]
-    t0 /= max(np.linalg.norm(t0), 1e-12)
-    t1 = D[-1] - D[max(0, len(D) - 6)]
-    t1 /= max(np.linalg.norm(t1), 1e-12)
+    # extensions continue a quadratic fitted to the last END_FIT_MM of the fused
+    # path (its curvature): a straight tangent would leave a curved seam by
+    # ext^2 / 2R (0.06 mm after 5 mm at R = 200 mm)
     if ext0 > 1e-6:
-        D = np.vstack([D[0] - t0 * ext0, D])
+        xs = np.linspace(S[0] - ext0, S[0], max(2, int(math.ceil(ext0 / 0.1)) + 1))[:-1]
+        D = np.vstack([_quadratic_extension(S, D, xs, at_start=True), D])
+        S = np.concatenate([xs, S])
     if ext1 > 1e-6:
-        D = np.vstack([D, D[-1] + t1 * ext1])
+        xs = np.linspace(S[-1], S[-1] + ext1, max(2, int(math.ceil(ext1 / 0.1)) + 1))[1:]
+        D = np.vstack([D, _quadratic_extension(S, D, xs, at_start=False)])
+        S = np.concatenate([S, xs])
     arc = _arc(D)
     Lf = float(arc[-1])
     grid = c_arc - c_arc[0]
@@ -621,6 +624,28 @@ def fuse_seam_points(
         "lam": lam,
     }
     return fine, info
+
+
+#: Length of the fused path's end over which the extension's quadratic is fitted, mm.
+END_FIT_MM = 10.0
+
+
+def _quadratic_extension(S: np.ndarray, D: np.ndarray, xs: np.ndarray, *, at_start: bool) -> np.ndarray:
+    """(M, 3) the path ``D(S)`` continued to parameters ``xs`` beyond one end.
+
+    A per-coordinate quadratic in ``S`` fitted to the last :data:`END_FIT_MM`
+    (a straight line when that stretch is shorter than 3 mm), shifted so it
+    meets the end point exactly.
+    """
+    sel = (S <= S[0] + END_FIT_MM) if at_start else (S >= S[-1] - END_FIT_MM)
+    x, y = S[sel], D[sel]
+    end_s, end_p = (S[0], D[0]) if at_start else (S[-1], D[-1])
+    deg = 2 if len(x) >= 5 and x.max() - x.min() >= 3.0 else 1
+    if len(x) < 2:
+        return np.repeat(end_p[None], len(xs), axis=0)
+    c = np.polynomial.polynomial.polyfit(x - end_s, y, deg)
+    val = np.polynomial.polynomial.polyval(np.asarray(xs) - end_s, c).T
+    return val + (end_p - c[0])
 
 
 def _eval_pieces(pieces: list, x: float) -> np.ndarray:

@@ -538,6 +538,8 @@ def plan_rescan(
     end_margin_mm: float = 1.0,
     end_search_mm: float = 2.0,
     end_search_step_mm: float = 0.5,
+    end_dense_mm: float = 0.0,
+    end_dense_step_mm: float = 0.5,
 ) -> RescanPlan:
     """Sensor poses every ``step_mm`` along a coarse seam path.
 
@@ -559,6 +561,11 @@ def plan_rescan(
             coarse path (0 = no end search), spaced ``end_search_step_mm``,
             from the first/last regular station outward.
         end_search_step_mm: Spacing of the end-search stations, mm.
+        end_dense_mm: Over this length inside each end the regular stations are
+            ``end_dense_step_mm`` apart (0 = off): the path is continued from
+            them to the measured ends, so more of them average out its slope
+            and curvature there.
+        end_dense_step_mm: Spacing of those stations, mm.
 
     Raises:
         ValueError: bad step/stand-off, or a path too short for two stations.
@@ -584,6 +591,14 @@ def plan_rescan(
         )
     n = int(math.ceil(usable / step_mm - 1e-9)) + 1
     s = np.linspace(arc[0] + end_margin_mm, arc[-1] - end_margin_mm, n)
+    if end_dense_mm > 0:
+        if not end_dense_step_mm > 0:
+            raise ValueError(f"end_dense_step_mm must be positive, got {end_dense_step_mm}")
+        k = int(math.floor(min(end_dense_mm, 0.5 * usable) / end_dense_step_mm + 1e-9))
+        d = end_dense_step_mm * np.arange(1, k + 1)
+        s = np.unique(np.concatenate([s, s[0] + d, s[-1] - d]))
+        s = s[np.concatenate([[True], np.diff(s) > 0.25 * end_dense_step_mm])]
+    n = len(s)
     kind = np.zeros(n, np.int8)
     if end_search_mm > 0:
         k0 = int(math.floor((end_margin_mm + end_search_mm) / end_search_step_mm + 1e-9))
@@ -1480,3 +1495,73 @@ def measure_frame(result: StripeResult, sensor: LaserSensor, T_base_flange: np.n
         flags=result.flags,
         timing_ms=float(result.timing_ms),
     )
+
+
+def light_near_point(
+    image: np.ndarray,
+    sensor: LaserSensor,
+    T_base_flange: np.ndarray,
+    point_base: np.ndarray,
+    *,
+    half_width_mm: float,
+    below_mm: float,
+    above_mm: float,
+    up_hint_base: np.ndarray | None = None,
+) -> float:
+    """Stripe light returned from a box in the light plane around a predicted point.
+
+    The box lies in the frame's light plane: ``half_width_mm`` either side of
+    ``point_base`` across the plane's fan direction and from ``below_mm`` under
+    to ``above_mm`` over it (up = towards the camera, or ``up_hint_base``
+    projected into the plane). Every pixel whose light-plane triangulation falls
+    in the box counts with its grey value above the patch's median (the dark
+    background). Used at the seam's ends: the light at the predicted root falls
+    as the sheet runs off the part's end face, whether or not the stripe
+    processing still finds a root.
+
+    Args:
+        image: (H, W) stripe image (uint8, uint16 or float).
+        sensor: The calibrated sensor.
+        T_base_flange: (4, 4) flange pose of the frame, mm.
+        point_base: (3,) predicted point (near the light plane), base frame, mm.
+        half_width_mm, below_mm, above_mm: Box size, mm.
+        up_hint_base: (3,) optional up direction, base frame.
+
+    Returns:
+        Light per mm of box width (grey-value sums / mm); 0 when the box
+        projects outside the image.
+    """
+    img = np.asarray(image)
+    if img.ndim != 2:
+        raise ValueError(f"image must be (H, W), got shape {img.shape}")
+    T_bc = sensor.T_base_cam(T_base_flange)
+    T_cb = transform_inverse(T_bc)
+    p = T_cb[:3, :3] @ np.asarray(point_base, dtype=np.float64) + T_cb[:3, 3]
+    n = sensor.plane_normal_cam
+    A, B, C = sensor.plane
+    # the point moved into the plane along its normal (Z = A X + B Y + C)
+    p = p - n * (float(np.dot(n, p)) - float(np.dot(n, [0.0, 0.0, C])))
+    up = -p if up_hint_base is None else T_cb[:3, :3] @ np.asarray(up_hint_base, dtype=np.float64)
+    lat = np.cross(n, up)
+    lat /= max(float(np.linalg.norm(lat)), 1e-12)
+    up = np.cross(lat, n)
+    if np.dot(up, -p) < 0:
+        up = -up
+    corners = np.array([p + a * lat + b * up for a in (-half_width_mm, half_width_mm) for b in (-below_mm, above_mm)])
+    px, depth = sensor.camera.project(corners)
+    if np.any(depth <= 0) or not np.all(np.isfinite(px)):
+        return 0.0
+    H, W = img.shape
+    pad = 3.0 * sensor.expected_stripe_sigma_px(0.7) + 2.0
+    u0, v0 = np.floor(px.min(axis=0) - pad).astype(int)
+    u1, v1 = np.ceil(px.max(axis=0) + pad).astype(int)
+    u0, v0, u1, v1 = max(u0, 0), max(v0, 0), min(u1, W - 1), min(v1, H - 1)
+    if u1 <= u0 or v1 <= v0:
+        return 0.0
+    patch = img[v0:v1 + 1, u0:u1 + 1].astype(np.float64)
+    uu, vv = np.meshgrid(np.arange(u0, u1 + 1, dtype=np.float64), np.arange(v0, v1 + 1, dtype=np.float64))
+    q = sensor.triangulate(np.stack([uu.ravel(), vv.ravel()], axis=1)) - p
+    a, b = q @ lat, q @ up
+    inside = (np.abs(a) <= half_width_mm) & (b >= -below_mm) & (b <= above_mm) & np.isfinite(a)
+    light = np.clip(patch.ravel() - float(np.median(patch)), 0.0, None)
+    return float(light[inside].sum() / (2.0 * half_width_mm))
