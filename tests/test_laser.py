@@ -341,3 +341,20 @@ def test_refine_from_a_recorded_scan(sensor, tmp_path):
     assert np.all(rf <= 0.06) and np.all(mf <= 0.15), (rf, mf)
     over, _ = _end_overshoot(fine.points_base, wp.seam_base)
     assert np.all(over < 0.3), over
+
+
+@pytest.mark.parametrize("kind", ["straight", "curved"])
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_seam_start_and_end_within_a_tenth_of_a_millimetre(sensor, kind, seed):
+    """Initial-point positioning (issue 9): the fine path's first and last points lie
+    within 0.1 mm (3D) of the true seam ends - the curved seam meets its end faces
+    at 16-25 degrees, so one wall leaves the sheet before the root does."""
+    wp = make_workpiece(kind, seed=seed)
+    coarse = coarse_from_truth(wp.seam_base, wp.joint_normal_base, sigma_mm=0.3, seed=seed + 100)
+    scanner = SimulatedLaserScanner(sensor, wp.part_mesh.vertices, wp.part_mesh.faces,
+                                    table_top_z_mm=float(wp.table_mesh.vertices[:, 2].max()), seed=seed + 7)
+    fine, stats = refine_path(coarse, scanner, cfg_section=RefineConfig(), joint="butt")
+    assert stats["ends"]["start"]["transition"] and stats["ends"]["end"]["transition"], stats["ends"]
+    start = np.linalg.norm(fine.points_base[0] - wp.seam_base[0])
+    end = np.linalg.norm(fine.points_base[-1] - wp.seam_base[-1])
+    assert start <= 0.1 and end <= 0.1, (start, end, stats["ends"])
