@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import logging
 import sys
 from pathlib import Path
@@ -262,12 +263,26 @@ def plan_passes_cmd(
         list[str] | None, typer.Option("--format", "-f", help="krl | rapid | jbi | ls | urscript | csv | json (repeatable).")
     ] = None,
     config: Annotated[Path | None, typer.Option("--config", help="Config file (default: RESULTS_DIR/config.json).")] = None,
+    after_layers: Annotated[
+        int, typer.Option("--after-layers", help="Re-plan after this many welded layers (0 = plan only).", min=0)
+    ] = 0,
+    rescan: Annotated[
+        Path | None, typer.Option("--rescan", help="Recorded laser scan of the part after those layers (docs/laser-format.md).")
+    ] = None,
+    simulate_deposit: Annotated[
+        float | None,
+        typer.Option("--simulate-deposit", help="Virtual rig: add the welded layers to the part's mesh with this "
+                     "fraction of the planned area (1.0 = as planned, 0.8 = 20 %% thin) and rescan it."),
+    ] = None,
+    capture: Annotated[
+        Path | None, typer.Option("--capture", help="Capture set with the truth mesh (default: the run's capture_dir).")
+    ] = None,
 ) -> None:
     from rich.table import Table
 
     from pointcloud.pathio import read_path_csv
     from pose.jobspec import FORMATS
-    from pose.multipass import passes_and_jobs
+    from pose.multipass import groove_from_path, passes_and_jobs
 
     def _do() -> None:
         if not results_dir.is_dir():
@@ -293,6 +308,56 @@ def plan_passes_cmd(
                           f"{b.speed_mm_s:.2f}", f"{float(b.area_mm2.mean()):.1f}")
         console.print(table)
         console.print(f"{len(poses)} poses -> {results_dir / 'passes.json'}")
+        for f, files in jobs.items():
+            console.print(f"{f}: " + ", ".join(str(p) for p in files))
+        if after_layers:
+            _replan(results_dir, cfg, plan, read_path_csv(src), groove_from_path(read_path_csv(src)), fmts)
+
+    def _replan(results_dir: Path, cfg: PipelineConfig, plan, path, groove, fmts: list[str]) -> None:  # noqa: ANN001
+        from globallocal.refine import sensor_for_capture
+        from globallocal.replan import replan_and_jobs, simulated_fill_scanner
+        from structured_light.laser import RecordedLaserScanner
+
+        if (rescan is None) == (simulate_deposit is None):
+            raise UserError("--after-layers needs exactly one of --rescan DIR or --simulate-deposit SCALE")
+        if not 1 <= after_layers <= plan.n_layers - 1:
+            raise UserError(f"--after-layers must be within 1..{plan.n_layers - 1} for this {plan.n_layers}-layer plan, "
+                            f"got {after_layers}")
+        truth_fill = None
+        if rescan is not None:
+            scanner = RecordedLaserScanner(rescan)
+        else:
+            from globallocal.capture_io import read_capture_set
+
+            src_dir = capture
+            if src_dir is None:
+                rep = results_dir / "report.json"
+                src_dir = json.loads(rep.read_text()).get("capture_dir") if rep.is_file() else None
+                if not src_dir:
+                    raise UserError(f"{results_dir} does not name its capture set; pass --capture DIR")
+            cap = read_capture_set(Path(src_dir))
+            if cap.truth is None or cap.truth.mesh_vertices is None:
+                raise UserError(f"capture set {src_dir} has no truth mesh; --simulate-deposit needs a synthetic set")
+            scanner, truth_fill = simulated_fill_scanner(
+                cap.truth.mesh_vertices, cap.truth.mesh_faces, path, plan, after_layers,
+                sensor_for_capture(cap, cfg.refine), area_scale=simulate_deposit,
+                table_top_z_mm=cap.truth.table_top_z_mm, seed=cfg.refine.seed)
+        with task("re-measuring the fill surface", None):
+            new, change, jobs = replan_and_jobs(path, plan, groove, scanner, after_layers, pose=cfg.pose.model_dump(),
+                                                export=cfg.export.model_dump(), results_dir=results_dir, formats=fmts,
+                                                standoff_mm=cfg.refine.standoff_mm, fill_truth_mm=truth_fill)
+        table = Table(title=f"re-planned after {after_layers} layers")
+        for col in ("", "planned", "measured"):
+            table.add_column(col)
+        table.add_row("fill height mm (median)", f"{change['planned_fill_mm_median']:.2f}",
+                      f"{change['measured_fill_mm_median']:.2f}")
+        table.add_row("remaining layers", str(change["remaining_layers_before"]), str(change["remaining_layers_after"]))
+        table.add_row("remaining beads", str(change["remaining_beads_before"]), str(change["remaining_beads_after"]))
+        table.add_row("beads per layer", str(change["beads_per_layer_before"]), str(change["beads_per_layer_after"]))
+        console.print(table)
+        if "fill_measurement_error_mm_max" in change:
+            console.print(f"fill re-measurement vs the deposit: max error {change['fill_measurement_error_mm_max']:.3f} mm")
+        console.print(f"{len(new.beads)} beads -> {results_dir / 'replan.json'}")
         for f, files in jobs.items():
             console.print(f"{f}: " + ", ".join(str(p) for p in files))
 

@@ -97,8 +97,9 @@ def refine_path(
           ``no_point | low_confidence | inconsistent | end_transition | outlier``;
         * ``stripe_ms`` (per frame, wall clock), ``stripe_ms_median``, ``stripe_ms_max``;
         * ``joint``, ``corners``, ``ends`` (per side: ``s_edge`` arc length along
-          the coarse path, the bracketing stations, whether transition frames
-          were used);
+          the coarse path, the bracketing stations ``s_in``/``s_out``/``s_stop``,
+          whether transition frames were used and how many, ``light_scale`` of
+          the edge fit);
         * ``timings_s``: ``plan``, ``scan`` (rendering or reading), ``stripe``
           (processing + triangulation), ``fusion``, ``rescan`` (total);
         * ``per_frame``: ``{index, station_mm, ok, confidence, flags, root_base,
@@ -480,9 +481,12 @@ def _end_estimate(s: np.ndarray, f: np.ndarray, side: str, sigma_mm: float) -> d
     """Seam end from the root-light fraction ``f`` of the frames at stations ``s`` around one end.
 
     With a Gaussian sheet of 1-sigma ``sigma_mm`` straddling the part's end face,
-    ``f = Phi((s_edge - s) / sigma)`` (end side; mirrored at the start), so
-    frames in the transition give ``s_edge = s + sigma Phi^-1(f)``. Returns None
-    when the frames do not bracket an end.
+    ``f = A Phi((s_edge - s) / sigma)`` (end side; mirrored at the start). The
+    walk outward from the inside brackets the end between the last frame on
+    the part and the first one off it; frames in the transition give first
+    guesses ``s_edge = s + sigma Phi^-1(f)``, and a robust least-squares fit of
+    ``(s_edge, A)`` to the frames within 1 mm gives the end (``A`` absorbs the
+    reference's own error). Returns None when the frames do not bracket an end.
     """
     from scipy.optimize import least_squares
     from scipy.stats import norm

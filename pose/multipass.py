@@ -641,3 +641,62 @@ def passes_and_jobs(
     jobs = {f: export_job(poses, f, out / "jobs" / "passes", name=name, options=opts[f]) for f in formats}
     write_text_atomic(out / "passes.json", json.dumps(plan_to_dict(plan), indent=1) + "\n")
     return plan, poses, jobs
+
+
+def deposit_cross_sections(plan: PassPlan, layers_done: int, *, area_scale: float = 1.0,
+                           overlap_mm: float = 0.05) -> np.ndarray:
+    """(M, 6, 2) the welded metal after ``layers_done`` layers as one polygon per station.
+
+    The layers partition the groove, so the deposit is the groove from the bottom
+    of the root gap up to a flat fill surface; ``area_scale`` deposits that
+    fraction of the planned area (0.8 = a layer 20 % thin by area). The polygon
+    (groove frame, see the module docstring; counter-clockwise) reaches
+    ``overlap_mm`` into the walls and below the root gap so a union with the
+    part's mesh merges instead of touching.
+
+    Args:
+        plan: The plan being executed.
+        layers_done: Layers welded so far (1 .. layers in the plan - 1), counted
+            from the plan's first layer.
+        area_scale: Deposited over planned area (> 0).
+        overlap_mm: Reach into the part, mm.
+
+    Returns:
+        (M, 6, 2) polygons ``(y, z)`` mm: bottom-left, bottom-right, root-right,
+        top-right, top-left, root-left.
+    """
+    if not (area_scale > 0 and math.isfinite(area_scale)):
+        raise ValueError(f"area_scale must be positive, got {area_scale}")
+    if not 1 <= layers_done <= plan.n_layers - 1:
+        raise ValueError(f"layers_done must be within 1..{plan.n_layers - 1} for this plan, got {layers_done}")
+    gr = plan.groove
+    M = len(gr)
+    g, f, ang = gr.gap_mm, gr.root_face_mm, gr.angle_deg
+    t = np.tan(np.radians(ang) / 2.0)
+    z_fill0 = np.asarray(gr.fill_mm, dtype=np.float64)
+    out = np.empty((M, 6, 2))
+    for s in range(M):
+        z_top = layer_heights_mm(plan, s)[layers_done - 1][1]
+        area = float(_area_between(z_fill0[s], z_top, g[s], ang[s])) * area_scale
+        z = z_fill0[s] + _height_for_area(float(z_fill0[s]), area, float(g[s]), float(ang[s]))
+        gy = 0.5 * g[s] + overlap_mm
+        wy = 0.5 * g[s] + z * t[s] + overlap_mm
+        zb = -f[s] - overlap_mm
+        out[s] = [[-gy, zb], [gy, zb], [gy, 0.0], [wy, z], [-wy, z], [-gy, 0.0]]
+    return out
+
+
+def fill_heights_mm(plan: PassPlan, layers_done: int, *, area_scale: float = 1.0) -> np.ndarray:
+    """(M,) fill-surface height above root level that :func:`deposit_cross_sections` lays down."""
+    return deposit_cross_sections(plan, layers_done, area_scale=area_scale, overlap_mm=0.0)[:, 3, 1]
+
+
+def cross_sections_to_base(polygons_yz: np.ndarray, path: SeamPath) -> np.ndarray:
+    """(M, K, 3) groove-frame polygons placed at the path's points (``y = n x a``, ``z = n``), mm."""
+    P = np.asarray(polygons_yz, dtype=np.float64)
+    if P.ndim != 3 or P.shape[0] != len(path) or P.shape[2] != 2:
+        raise ValueError(f"polygons must be (M={len(path)}, K, 2), got {P.shape}")
+    n, a = path.normals_base, path.tangents_base
+    lat = np.cross(n, a)
+    lat /= np.linalg.norm(lat, axis=1, keepdims=True)
+    return path.points_base[:, None, :] + lat[:, None, :] * P[..., 0:1] + n[:, None, :] * P[..., 1:2]

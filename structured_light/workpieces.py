@@ -460,3 +460,51 @@ def make_workpiece(params: WorkpieceParams | str, seed: int = 0) -> Workpiece:
         groove=groove,
         T_base_part=T,
     )
+
+
+def _loft(rings: np.ndarray) -> mf.Manifold:
+    """A closed solid through (M, K, 3) convex rings (one per station, same vertex order), capped at both ends."""
+    M, K = rings.shape[:2]
+    V = rings.reshape(-1, 3)
+    i = np.arange(M - 1)[:, None]
+    j = np.arange(K)[None, :]
+    a, b = i * K + j, i * K + (j + 1) % K
+    c, d = (i + 1) * K + (j + 1) % K, (i + 1) * K + j
+    k = np.arange(1, K - 1)
+    F = np.concatenate([
+        np.stack([a, b, c], axis=-1).reshape(-1, 3), np.stack([a, c, d], axis=-1).reshape(-1, 3),
+        np.stack([np.zeros_like(k), k + 1, k], axis=1),
+        np.stack([np.full_like(k, (M - 1) * K), (M - 1) * K + k, (M - 1) * K + k + 1], axis=1),
+    ]).astype(np.int64)
+    if trimesh.Trimesh(V, F, process=False).volume < 0:
+        F = F[:, ::-1]
+    out = mf.Manifold(mf.Mesh(vert_properties=V.astype(np.float32), tri_verts=F.astype(np.uint32)))
+    if out.status() != mf.Error.NoError:
+        raise ValueError(f"the deposit rings do not form a valid solid: {out.status()}")
+    return out
+
+
+def add_deposit(part_mesh: trimesh.Trimesh, rings_base: np.ndarray) -> trimesh.Trimesh:
+    """The part with welded metal added: the union with a solid lofted through rings.
+
+    Used by the virtual rig to re-measure a groove after some layers (issue 9's
+    dynamic re-planning): the rings are the planned deposit's cross-sections,
+    placed along the seam.
+
+    Args:
+        part_mesh: Watertight part mesh, base frame, mm.
+        rings_base: (M, K, 3) convex cross-sections along the seam (M >= 2,
+            K >= 3, the same vertex order at every station), base frame, mm.
+
+    Returns:
+        The watertight union, base frame, mm.
+    """
+    R = np.asarray(rings_base, dtype=np.float64)
+    if R.ndim != 3 or R.shape[0] < 2 or R.shape[1] < 3 or R.shape[2] != 3 or not np.all(np.isfinite(R)):
+        raise ValueError(f"rings_base must be finite (M >= 2, K >= 3, 3), got shape {R.shape}")
+    V = np.asarray(part_mesh.vertices, dtype=np.float32)
+    F = np.asarray(part_mesh.faces, dtype=np.uint32)
+    part = mf.Manifold(mf.Mesh(vert_properties=V, tri_verts=F))
+    if part.status() != mf.Error.NoError:
+        raise ValueError(f"the part mesh is not a closed manifold: {part.status()}")
+    return _to_trimesh(part + _loft(R))

@@ -198,3 +198,87 @@ def test_plan_passes_cli_on_a_refined_results_folder(tmp_path):
     res2.mkdir()
     out = CliRunner().invoke(app, ["plan-passes", str(res2)])
     assert out.exit_code != 0 and "fine_path.csv" in out.output and "Traceback" not in out.output
+
+
+# ------------------------------------------------------------ dynamic re-planning on the virtual rig
+@pytest.fixture(scope="module")
+def thick_on_rig():
+    """The thick-plate preset, its truth root path and groove, a plan, the test laser sensor."""
+    from globallocal.refine import coarse_from_truth
+    from structured_light.laser import get_laser_sensor
+
+    wp = make_workpiece("thick", seed=3)
+    path = coarse_from_truth(wp.seam_base, wp.joint_normal_base, sigma_mm=0.0, seed=0, step_mm=2.0)
+    arc_t = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(wp.seam_base, axis=0), axis=1))])
+    gv = {k: np.interp(path.arc_length_mm, arc_t, wp.groove[k]) for k in ("depth_mm", "angle_deg", "gap_mm",
+                                                                           "root_face_mm")}
+    groove = GrooveProfile(gv["depth_mm"], gv["angle_deg"], gv["gap_mm"], gv["root_face_mm"])
+    return wp, path, groove, plan_passes(groove), get_laser_sensor("test")
+
+
+@pytest.mark.parametrize(("done", "area_scale"), [(2, 1.0), (3, 0.6)])
+def test_fill_re_measured_on_the_rig_matches_the_deposit(thick_on_rig, done, area_scale):
+    """The first layers are added to the mesh (as planned, or 40 % thin by area), the
+    line laser rescans the part, and the fill height read from the stripe matches the
+    deposited height within 0.1 mm; re-planning then follows the rules for that fill
+    (the thin deposit leaves room for one more layer)."""
+    from globallocal.replan import measure_fill, replan_from_fill, simulated_fill_scanner
+    from pose.multipass import fill_heights_mm
+
+    wp, path, groove, plan, sensor = thick_on_rig
+    scanner, truth_fill = simulated_fill_scanner(wp.part_mesh.vertices, wp.part_mesh.faces, path, plan, done, sensor,
+                                                 area_scale=area_scale, seed=5)
+    fill = measure_fill(scanner, path, plan, done)
+    inner = (path.arc_length_mm > 5.0) & (path.arc_length_mm < path.arc_length_mm[-1] - 5.0)
+    assert np.all(np.isfinite(fill.measured_mm))
+    assert np.max(np.abs(fill.fill_mm - truth_fill)[inner]) < 0.1, np.abs(fill.fill_mm - truth_fill).max()
+    new, change = replan_from_fill(plan, groove, fill, done)
+    # the same plan as the rules give for the true fill surface
+    ref = plan_passes(GrooveProfile(groove.depth_mm, groove.angle_deg, groove.gap_mm, groove.root_face_mm,
+                                    truth_fill), plan.process, first_layer=done)
+    assert change["beads_per_layer_after"] == ref.beads_per_layer()
+    assert new.beads[0].layer == done
+    if area_scale == 1.0:
+        assert change["beads_per_layer_after"] == change["beads_per_layer_before"]
+    else:
+        assert change["remaining_layers_after"] == change["remaining_layers_before"] + 1
+        assert change["measured_fill_mm_median"] < change["planned_fill_mm_median"] - 0.5
+    assert np.allclose(fill_heights_mm(plan, done), [layer_heights_mm(plan, s)[done - 1][1] for s in range(len(path))])
+
+
+def test_replan_cli_after_a_simulated_thin_deposit(tmp_path):
+    """simulate -> run --passes -> plan-passes --after-layers 2 --simulate-deposit 0.8 on the
+    thick preset: replan.json reports the lower fill (re-measured within 0.1 mm of the
+    deposit) and the remaining passes' KRL job parses; bad option combinations give one line."""
+    import json
+    import sys
+    from pathlib import Path
+
+    from typer.testing import CliRunner
+
+    from globallocal.cli import app
+
+    sys.path.insert(0, str(Path(__file__).parent))
+    from job_parsers import parse_job
+
+    cap, res = tmp_path / "cap", tmp_path / "res"
+    r = CliRunner()
+    out = r.invoke(app, ["simulate", "--workpiece", "thick", "--profile", "test", "--seed", "2", "--out", str(cap)])
+    assert out.exit_code == 0, out.output
+    out = r.invoke(app, ["run", str(cap), "--out", str(res), "--passes"])
+    assert out.exit_code == 0, out.output
+    out = r.invoke(app, ["plan-passes", str(res), "--after-layers", "2", "--simulate-deposit", "0.8", "--format", "krl"])
+    assert out.exit_code == 0, out.output
+    rep = json.loads((res / "replan.json").read_text())
+    ch = rep["change"]
+    assert ch["fill_measurement_error_mm_max"] < 0.1
+    assert ch["measured_fill_mm_median"] < ch["planned_fill_mm_median"] - 0.5
+    assert rep["plan"]["beads_per_layer"] == ch["beads_per_layer_after"]
+    files = sorted((res / "jobs" / "replan").glob("*"))
+    parsed = parse_job("krl", files)
+    starts = np.flatnonzero(parsed.arc_on & ~np.r_[False, parsed.arc_on[:-1]])
+    assert len(starts) == ch["remaining_beads_after"]
+    for args, msg in ((["--after-layers", "2"], "exactly one of"),
+                      (["--after-layers", "9", "--simulate-deposit", "1.0"], "--after-layers must be within")):
+        out = r.invoke(app, ["plan-passes", str(res), *args])
+        assert out.exit_code != 0 and msg in out.output and "Traceback" not in out.output, out.output
