@@ -213,7 +213,8 @@ def refine_path(
     if s_range[1] is not None:
         partial |= (kd == 2) & ~(st_mm <= s_range[1] - margin)
     partial |= (kd != 0) & ~np.isfinite(st_mm)
-    partial |= _cut_by_end(meas, st_mm, s_range, jt, cfg.min_confidence)
+    if sensor.standoff_mm / float(sensor.camera.K[0, 0]) > CUT_CHECK_MIN_PIXEL_MM:
+        partial |= _cut_by_end(meas, st_mm, s_range, jt, cfg.min_confidence)
     conf = np.where(partial, 0.0, conf)
     fine, finfo = fuse_seam_points(coarse, roots, conf, normals_base=normals, grooves=grooves, cfg=fcfg,
                                    s_range=s_range)
@@ -314,6 +315,12 @@ def _inconsistent_frames(s: np.ndarray, grooves: dict, usable: np.ndarray, joint
 #: Stripe flags of a groove cut short on one side: where the end face meets the
 #: seam obliquely the frames next to it lose one wall or top first.
 CUT_FLAGS = ("no_edges", "short_walls")
+#: The check runs for laser cameras whose pixel covers more than this at the
+#: stand-off, mm: the test profile's (0.083 mm) biases cut-short grooves by up to
+#: 0.1 mm, the reference one's (0.021 mm) measures them as well as whole ones, and
+#: leaving them out there only lengthens the continuation (curved ends 0.02-0.03 mm
+#: with them, 0.07 mm without; bench/bench_fine.py, seeds 0-2).
+CUT_CHECK_MIN_PIXEL_MM = 0.05
 #: Length of whole frames the cut frames are compared with, mm.
 CUT_ZONE_MM = 8.0
 #: Smallest distance from the whole frames' quadratic that marks a cut frame, mm.
@@ -327,10 +334,10 @@ def _cut_by_end(meas: list[FrameMeasurement], st_mm: np.ndarray, s_range: tuple,
     Frames between an end and the first whole groove inside it (stripe flags
     :data:`CUT_FLAGS`) are compared with a quadratic through the whole frames
     of the :data:`CUT_ZONE_MM` inside them; those further from it than three
-    times the whole frames' own scatter (at least ``CUT_MIN_TOL_MM``) are left
-    out. A fine camera measures them as well as the others and keeps them; a
-    coarse one loses the cut wall and is corrected. Fillets have no groove
-    edges and are left alone.
+    times the whole frames' own scatter (widened by the quadratic's uncertainty
+    where it is extrapolated; at least ``CUT_MIN_TOL_MM``) are left out. Used
+    for coarse laser cameras only (:data:`CUT_CHECK_MIN_PIXEL_MM`). Fillets have
+    no groove edges and are left alone.
     """
     out = np.zeros(len(meas), bool)
     if joint == "fillet":
@@ -357,7 +364,12 @@ def _cut_by_end(meas: list[FrameMeasurement], st_mm: np.ndarray, s_range: tuple,
         x, y = dist[whole], roots[whole]
         c = np.polynomial.polynomial.polyfit(x, y, 2)
         r = np.linalg.norm(np.polynomial.polynomial.polyval(x, c).T - y, axis=1)
-        tol = max(3.0 * 1.4826 * float(np.median(r)), CUT_MIN_TOL_MM)
+        sig = 1.4826 * float(np.median(r))
+        # the quadratic's own uncertainty where it is extrapolated to the cut frames
+        X = np.vander(x, 3, increasing=True)
+        X0 = np.vander(dist[cut], 3, increasing=True)
+        lev = np.einsum("ij,jk,ik->i", X0, np.linalg.pinv(X.T @ X), X0)
+        tol = np.maximum(3.0 * sig * np.sqrt(1.0 + lev), CUT_MIN_TOL_MM)
         e = np.linalg.norm(np.polynomial.polynomial.polyval(dist[cut], c).T - roots[cut], axis=1)
         out[np.asarray(cut)[e > tol]] = True
     return out
