@@ -228,7 +228,8 @@ class StripeResult:
         info: Diagnostics (decimation, v_c, Otsu threshold, symmetry values,
             ``stripe_mass``: median summed grey value per column of the two
             segments next to the root; ``root_mass``: the same within a few
-            stripe widths of the root, used to locate the seam's ends).
+            stripe widths of the root; diagnostics - the seam-end search measures
+            the light at the predicted root itself, laser.light_near_point).
     """
 
     ok: bool
