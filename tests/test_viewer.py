@@ -70,6 +70,13 @@ def viewer_results(sample_results, tmp_path_factory) -> Path:
     m = len(idx)
     plan = plan_passes(GrooveProfile(np.full(m, 10.5), np.full(m, 60.0), np.zeros(m), np.full(m, 1.5)))
     (root / "zigzag-fine" / "passes.json").write_text(json.dumps(plan_to_dict(plan)))
+    # and a re-plan after two layers of a thin fill (as `plan-passes --after-layers 2` writes it)
+    from pose.multipass import layer_heights_mm, replan_after_layers
+
+    groove = GrooveProfile(np.full(m, 10.5), np.full(m, 60.0), np.zeros(m), np.full(m, 1.5))
+    thin = 0.6 * np.array([layer_heights_mm(plan, k)[1][1] for k in range(m)])
+    new, change = replan_after_layers(plan, groove, thin, 2)
+    (root / "zigzag-fine" / "replan.json").write_text(json.dumps({"change": change, "plan": plan_to_dict(new)}))
     return root
 
 
@@ -221,6 +228,17 @@ def test_dropdown_switches_sets(viewer, viewer_results):
     assert not h.visible
     last = plan["beads"][-1]
     assert viewer.server.scene.get_handle_by_name(f"/beads/layer{last['layer']}/bead{last['bead']}").visible
+    # the re-plan: welded layers 0-1 as planned, the rest from replan.json
+    replan = json.loads((viewer_results / "zigzag-fine" / "replan.json").read_text())
+    assert viewer.gui_plan.options == ("planned", "re-planned after 2 layers")
+    viewer.gui_layer.value = "all"
+    viewer.gui_plan.value = "re-planned after 2 layers"
+    assert viewer.wait_idle(60) and viewer.last_error is None
+    shown = {h_name for h_name in viewer._bead_handles}
+    assert shown == {0, 1} | {b["layer"] for b in replan["plan"]["beads"]}
+    assert sum(len(v) for v in viewer._bead_handles.values()) == sum(
+        1 for b in plan["beads"] if b["layer"] < 2) + len(replan["plan"]["beads"])
+    assert sum(len(v) for v in viewer._bead_handles.values()) != len(plan["beads"])
 
 
 def test_clicking_a_torch_frame_shows_pose_and_error(viewer):

@@ -166,6 +166,7 @@ class ViewerApp:
         self._stopped = False
         self.last_error: str | None = None
         self.result: ResultSet | None = None
+        self._bead_folder: Path | None = None
         self.coarse: SeamPath | None = None
         self.labels: np.ndarray | None = None
         self.poses: TorchPoses | None = None
@@ -293,6 +294,9 @@ class ViewerApp:
         with gui.add_folder("Passes", expand_by_default=False):
             self.gui_layer = gui.add_dropdown("layer", ("all",), initial_value="all",
                                               hint="planned multi-pass beads (globallocal run --passes / plan-passes)")
+            self.gui_plan = gui.add_dropdown("plan", ("planned",), initial_value="planned",
+                                             hint="the plan, or the layers welded so far plus the re-plan of the rest "
+                                                  "(replan.json: plan-passes --after-layers)")
         with gui.add_folder("Station"):
             self.gui_station = gui.add_markdown("<small>click a torch frame</small>")
         with gui.add_folder("Accuracy and timing"):
@@ -316,6 +320,7 @@ class ViewerApp:
         self.gui_travel.on_update(job("poses", self._rerun_poses))
         self.gui_pose_src.on_update(job("poses", self._rerun_poses))
         self.gui_layer.on_update(lambda _e: self._show_layer())
+        self.gui_plan.on_update(lambda _e: self._draw_beads(self._bead_folder) if self._bead_folder else None)
 
     @staticmethod
     def _legend() -> str:
@@ -484,16 +489,31 @@ class ViewerApp:
             self._draw_path("fine", res.fine)
 
     def _draw_beads(self, folder: Path) -> None:
-        """Planned beads (``passes.json``) as lines along the fine path, one colour per layer."""
+        """Planned beads (``passes.json``) as lines along the fine path, one colour per layer;
+        with ``replan.json`` the ``plan`` dropdown swaps the layers not yet welded for the re-plan."""
         scene = self.server.scene
         scene.remove_by_name("/beads")
         self._bead_handles: dict[int, list] = {}
+        self._bead_folder = Path(folder)
         res = self.result
         plan_file = Path(folder) / "passes.json"
         if res is None or res.fine is None or not plan_file.is_file():
             self.gui_layer.options = ("all",)
+            self.gui_plan.options = ("planned",)
             return
         plan = json.loads(plan_file.read_text())
+        replan_file = Path(folder) / "replan.json"
+        replan = json.loads(replan_file.read_text()) if replan_file.is_file() else None
+        opts = ("planned",)
+        if replan is not None:
+            opts += (f"re-planned after {int(replan['change']['layers_done'])} layers",)
+        if tuple(self.gui_plan.options) != opts:
+            self.gui_plan.options = opts
+        if self.gui_plan.value not in opts:
+            self._set_quietly(self.gui_plan, "planned")
+        if replan is not None and self.gui_plan.value != "planned":
+            done = int(replan["change"]["layers_done"])
+            plan = {"beads": [b for b in plan["beads"] if int(b["layer"]) < done] + list(replan["plan"]["beads"])}
         fine = res.fine
         n, a = fine.normals_base, fine.tangents_base
         lat = np.cross(n, a)
