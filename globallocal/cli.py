@@ -296,8 +296,9 @@ def plan_passes_cmd(
             raise UserError(f"{results_dir} has no fine_path.csv: multi-pass planning needs the refined (line-laser) path")
         cfg_file = config if config is not None else results_dir / "config.json"
         cfg = PipelineConfig.load(cfg_file) if cfg_file.is_file() or config is not None else PipelineConfig()
+        fine = read_path_csv(src)
         plan, poses, jobs = passes_and_jobs(
-            read_path_csv(src), process=cfg.passes.process, pose=cfg.pose.model_dump(),
+            fine, process=cfg.passes.process, pose=cfg.pose.model_dump(),
             export=cfg.export.model_dump(), results_dir=results_dir, formats=fmts,
         )
         table = Table(title=f"{len(plan.beads)} beads in {plan.n_layers} layers")
@@ -311,7 +312,7 @@ def plan_passes_cmd(
         for f, files in jobs.items():
             console.print(f"{f}: " + ", ".join(str(p) for p in files))
         if after_layers:
-            _replan(results_dir, cfg, plan, read_path_csv(src), groove_from_path(read_path_csv(src)), fmts)
+            _replan(results_dir, cfg, plan, fine, groove_from_path(fine), fmts)
 
     def _replan(results_dir: Path, cfg: PipelineConfig, plan, path, groove, fmts: list[str]) -> None:  # noqa: ANN001
         from globallocal.refine import sensor_for_capture

@@ -28,6 +28,7 @@ from globallocal.config import RefineConfig
 from pointcloud.fusion import (
     GROOVE_KEYS,
     FusionConfig,
+    extend_polyline,
     fuse_seam_points,
     groove_geometry,
     project_to_polyline,
@@ -145,7 +146,7 @@ def refine_path(
             timer["stripe"] += time.perf_counter() - ts
             stripe_ms.append(res.timing_ms)
             kinds.append(_station_kind(frame.station_mm, coarse, cfg))
-            if math.isfinite(frame.station_mm):
+            if cfg.end_search_mm > 0 and math.isfinite(frame.station_mm):
                 end_images[len(meas)] = (frame.image, frame.T_base_flange)
                 if kinds[-1] == 0:
                     end_regular.append(len(meas))
@@ -432,15 +433,6 @@ def _regular_path(coarse: SeamPath, meas: list[FrameMeasurement], kinds: list[in
         return None
 
 
-def _extended(points: np.ndarray, ext_mm: float) -> np.ndarray:
-    """(N+2, 3) polyline extended straight by ``ext_mm`` past both ends."""
-    d0 = points[min(4, len(points) - 1)] - points[0]
-    d1 = points[-1] - points[max(0, len(points) - 5)]
-    d0 /= max(float(np.linalg.norm(d0)), 1e-12)
-    d1 /= max(float(np.linalg.norm(d1)), 1e-12)
-    return np.vstack([points[0] - ext_mm * d0, points, points[-1] + ext_mm * d1])
-
-
 def _plane_crossing(poly: np.ndarray, normal: np.ndarray, point: np.ndarray) -> np.ndarray | None:
     """(3,) the polyline's crossing with a plane nearest ``point`` (None if it does not cross)."""
     d = (poly - point) @ normal
@@ -458,7 +450,7 @@ def _root_light_fraction(meas: list[FrameMeasurement], kinds: list[int], images:
 
     NaN for frames without a kept image or whose plane misses the path.
     """
-    poly = _extended(path.points_base, 10.0)
+    poly = extend_polyline(path.points_base, 10.0, tangent_span=4)
     gaps = [float(np.linalg.norm(m.points_base["gap_left"] - m.points_base["gap_right"]))
             for m in meas if m.ok and "gap_left" in m.points_base]
     half = 0.5 * (float(np.median(gaps)) if gaps else 0.0) + max(

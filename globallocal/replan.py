@@ -193,22 +193,17 @@ def replan_and_jobs(
     import json
     from pathlib import Path
 
-    from pose.export import export_job, write_text_atomic
-    from pose.multipass import multipass_poses, plan_to_dict
-    from pose.step import export_options_from
+    from pose.export import write_text_atomic
+    from pose.multipass import plan_jobs, plan_to_dict
 
     fill = measure_fill(scanner, path, plan, layers_done, standoff_mm=standoff_mm)
     new, change = replan_from_fill(plan, groove, fill, layers_done)
     if fill_truth_mm is not None:
         change["fill_truth_mm_median"] = float(np.median(fill_truth_mm))
         change["fill_measurement_error_mm_max"] = float(np.max(np.abs(fill.fill_mm - fill_truth_mm)))
-    kw = {k: float(pose[k]) for k in ("work_angle_deg", "travel_angle_deg", "standoff_mm", "approach_mm",
-                                      "corner_blend_mm") if k in pose}
-    poses = multipass_poses(new, path, approach_speed_mm_s=float(export.get("approach_speed_mm_s", 100.0)), **kw)
     out = Path(results_dir)
-    name = str(export.get("program_name", "SEAM")) + f"_L{layers_done}"
-    jobs = {f: export_job(poses, f, out / "jobs" / "replan", name=name, options=export_options_from(export, f))
-            for f in formats}
+    _, jobs = plan_jobs(new, path, pose=pose, export=export, folder=out / "jobs" / "replan",
+                        name=str(export.get("program_name", "SEAM")) + f"_L{layers_done}", formats=formats)
     write_text_atomic(out / "replan.json", json.dumps({"change": change, "plan": plan_to_dict(new)}, indent=1) + "\n")
     log.info("re-planned after %d layers: %s -> %s beads per layer", layers_done,
              change["beads_per_layer_before"], change["beads_per_layer_after"])

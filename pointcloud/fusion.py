@@ -130,6 +130,20 @@ def _arc(P: np.ndarray) -> np.ndarray:
     return np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(P, axis=0), axis=1))])
 
 
+def extend_polyline(points: np.ndarray, ext_mm: float, *, tangent_span: int = 1) -> np.ndarray:
+    """(N+2, 3) polyline continued straight by ``ext_mm`` past both ends.
+
+    The end directions run over ``tangent_span`` segments (1 = the end segments).
+    """
+    P = np.asarray(points, dtype=np.float64)
+    k = max(1, min(int(tangent_span), len(P) - 1))
+    d0 = P[k] - P[0]
+    d1 = P[-1] - P[-1 - k]
+    d0 = d0 / max(float(np.linalg.norm(d0)), 1e-12)
+    d1 = d1 / max(float(np.linalg.norm(d1)), 1e-12)
+    return np.vstack([P[0] - ext_mm * d0, P, P[-1] + ext_mm * d1])
+
+
 def _line_fit(P: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Least-squares 3D line ``(centroid, unit direction)``."""
     c = P.mean(axis=0)
@@ -447,11 +461,7 @@ def fuse_seam_points(
     # the coarse path continued 20 mm along its end tangents, so points beyond its
     # ends get an arc-length parameter outside [0, L] instead of a clamped one
     EXT = 20.0
-    d0 = cpts[1] - cpts[0]
-    d0 /= np.linalg.norm(d0)
-    d1 = cpts[-1] - cpts[-2]
-    d1 /= np.linalg.norm(d1)
-    cext = np.vstack([cpts[0] - EXT * d0, cpts, cpts[-1] + EXT * d1])
+    cext = extend_polyline(cpts, EXT)
     s_all = np.full(n, np.nan)
     s_all[idx], _ = project_to_polyline(R[idx], cext)
     s_all[idx] += c_arc[0] - EXT

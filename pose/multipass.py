@@ -628,19 +628,46 @@ def passes_and_jobs(
     Returns:
         The plan, the concatenated torch poses and the written job files per format.
     """
-    from pose.export import export_job, write_text_atomic
-    from pose.step import export_options_from
+    from pose.export import write_text_atomic
 
     out = Path(results_dir)
     plan = plan_passes(groove_from_path(path), process)
+    poses, jobs = plan_jobs(plan, path, pose=pose, export=export, folder=out / "jobs" / "passes",
+                            name=str(export.get("program_name", "SEAM")) + "_MP", formats=formats)
+    write_text_atomic(out / "passes.json", json.dumps(plan_to_dict(plan), indent=1) + "\n")
+    return plan, poses, jobs
+
+
+def plan_jobs(
+    plan: PassPlan,
+    path: SeamPath,
+    *,
+    pose: dict,
+    export: dict,
+    folder: str | Path,
+    name: str,
+    formats: tuple[str, ...] | list[str] = (),
+) -> tuple[TorchPoses, dict[str, list[Path]]]:
+    """Torch poses of every bead of a plan and one job per format in ``folder``.
+
+    Args:
+        plan: The pass plan.
+        path: The root path it was made on.
+        pose: ``PoseConfig`` mapping (work/travel angle, stand-off, approach...).
+        export: ``ExportConfig`` mapping (limits, approach speed).
+        folder: Output folder of the jobs.
+        name: Program name.
+        formats: Job formats to write.
+    """
+    from pose.export import export_job
+    from pose.step import export_options_from
+
     kw = {k: float(pose[k]) for k in ("work_angle_deg", "travel_angle_deg", "standoff_mm", "approach_mm",
                                       "corner_blend_mm") if k in pose}
     poses = multipass_poses(plan, path, approach_speed_mm_s=float(export.get("approach_speed_mm_s", 100.0)), **kw)
-    name = str(export.get("program_name", "SEAM")) + "_MP"
-    opts = {f: export_options_from(export, f) for f in formats}
-    jobs = {f: export_job(poses, f, out / "jobs" / "passes", name=name, options=opts[f]) for f in formats}
-    write_text_atomic(out / "passes.json", json.dumps(plan_to_dict(plan), indent=1) + "\n")
-    return plan, poses, jobs
+    jobs = {f: export_job(poses, f, Path(folder), name=name, options=export_options_from(export, f))
+            for f in formats}
+    return poses, jobs
 
 
 def deposit_cross_sections(plan: PassPlan, layers_done: int, *, area_scale: float = 1.0,
